@@ -1,10 +1,16 @@
-"""Process-level settings for a training process (applied once, by the trainer)."""
+"""Process-level settings for training: the allocator, subnormal floats and the thread count.
+
+Pool workers apply all three as they start (:func:`prepare_worker_process`); training in someone else's
+process flushes subnormals only for the duration of the run (:func:`subnormals_flushed`).
+"""
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import sys
+from typing import Iterator
 
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc mallopt parameters (malloc.h)
 _tuned = False
@@ -32,3 +38,55 @@ def keep_freed_memory() -> bool:
     ok = mallopt(_M_MMAP_THRESHOLD, 32 * 1024 * 1024) == 1 and mallopt(_M_TRIM_THRESHOLD, 1024**3) == 1
     _tuned = ok
     return ok
+
+
+def flush_subnormals() -> bool:
+    """Treat subnormal floats (|x| < 1.2e-38) as zero in this thread and in every thread it starts from now on.
+
+    Adam's moments of a weight whose gradient has gone to zero (a dead ReLU unit) decay geometrically
+    through the subnormal range, where x86 arithmetic is ~10-100x slower; the second moment (β₂ = 0.999)
+    stays there for ~16,000 steps. Measured on Hopper-v4: flushing them raised M = 1 fp32 training from
+    ~120 to ~139 member-updates/s and M = 6 bf16 from ~236 to ~326. Values that small change no result.
+
+    Threads copy the floating-point mode of the thread that starts them, so this must run before torch
+    starts its thread pool (before ``torch.set_num_threads`` or the first parallel op). Process-wide and
+    permanent: for worker processes; in-process training uses :func:`subnormals_flushed`. Returns whether
+    the CPU supports it (x86 with SSE3).
+    """
+    import torch
+
+    return bool(torch.set_flush_denormal(True))
+
+
+def flushes_subnormals() -> bool:
+    """Whether this thread currently flushes subnormal results to zero."""
+    import torch
+
+    return (torch.tensor([1e-30]) * 1e-9).item() == 0.0
+
+
+@contextlib.contextmanager
+def subnormals_flushed() -> Iterator[None]:
+    """:func:`flush_subnormals` for the duration of a block, then this thread's previous mode again, so that
+    training in someone else's process (a notebook, pytest) leaves its floating-point mode as it was.
+    torch threads started inside the block (the first parallel op starts them) keep flushing."""
+    was = flushes_subnormals()
+    flush_subnormals()
+    try:
+        yield
+    finally:
+        if not was:
+            import torch
+
+            torch.set_flush_denormal(False)
+
+
+def prepare_worker_process(threads: int = 0) -> None:
+    """For a process that only trains: flush subnormals, keep freed memory, then set torch's intra-op thread
+    count (0 leaves it alone), in that order."""
+    flush_subnormals()
+    keep_freed_memory()
+    if threads:
+        import torch
+
+        torch.set_num_threads(threads)

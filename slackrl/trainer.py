@@ -26,7 +26,7 @@ from slackrl.buffer import ReplayBuffer
 from slackrl.policy import save_policy
 from slackrl.errors import SlackrlError
 from slackrl.records import Record, Sink
-from slackrl.runtime import keep_freed_memory
+from slackrl.runtime import keep_freed_memory, subnormals_flushed
 
 STAT_NAMES = ("critic_loss", "actor_loss", "alpha_loss", "delta_loss", "delta")
 CHECKED = ("critic_loss", "actor_loss", "alpha_loss", "delta_loss")
@@ -303,8 +303,9 @@ def train_group(spec: GroupSpec, sink: Sink, device: str = "cpu", stop: threadin
     """Train one group; a crash outside any single member marks every unfinished member failed."""
     trainer = None
     try:
-        trainer = GroupTrainer(spec, sink, device, stop)
-        trainer.run()
+        with subnormals_flushed():  # from before the first torch op (see slackrl.runtime); a no-op in pool workers
+            trainer = GroupTrainer(spec, sink, device, stop)
+            trainer.run()
     except Exception as exc:
         message = f"{type(exc).__name__}: {exc}"
         detail = traceback.format_exc(limit=3)

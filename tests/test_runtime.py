@@ -1,7 +1,9 @@
-"""keep_freed_memory: freed activations stay in the process, so training updates stop page-faulting."""
+"""Training-process settings: freed activations stay in the process (no page faults), subnormals flush to zero
+(for good in a worker process, for the duration of the run in the caller's thread)."""
 
 from __future__ import annotations
 
+import platform
 import subprocess
 import sys
 
@@ -23,10 +25,13 @@ batch = dict(obs=torch.randn(M, B, 11), act=torch.rand(M, B, 3) * 2 - 1, rew=tor
 active = np.ones(M, dtype=bool)
 for _ in range(5):
     learner.update(batch, active)
-before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-for _ in range(20):
-    learner.update(batch, active)
-print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+windows = []  # the fewest faults of three windows: one-off faults (a library's code paged in) land in one
+for _ in range(3):
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(20):
+        learner.update(batch, active)
+    windows.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+print(min(windows))
 """
 
 
@@ -40,3 +45,47 @@ def test_training_updates_stop_page_faulting():
     default, tuned = faults_per_20_updates("default"), faults_per_20_updates("tuned")
     assert default > 20 * 100, default  # glibc hands freed activations back: hundreds of fresh pages per update
     assert tuned < default / 20, (tuned, default)
+
+
+SUBNORMAL_PROBE = """
+import sys, torch
+from slackrl.runtime import prepare_worker_process, subnormals_flushed
+N = 1 << 22  # large enough to be split across both threads
+kept = lambda x: int((x * 1.0 != 0).sum())
+if sys.argv[1] == "worker":
+    prepare_worker_process(threads=2)
+    print(kept(torch.full((N,), 1e-39)), N)
+elif sys.argv[1] == "scoped":
+    with subnormals_flushed():
+        torch.set_num_threads(2)
+        x = torch.full((N,), 1e-30)  # the first parallel op starts the pool thread
+        inside = kept(x * 1e-9)
+    print(inside, kept(x * 1e-9), (torch.tensor([1e-30]) * 1e-9).item() != 0.0)
+else:
+    torch.set_num_threads(2)
+    print(kept(torch.full((N,), 1e-39)), N)
+"""
+
+
+def subnormal_probe(mode: str) -> list[str]:
+    out = subprocess.run([sys.executable, "-c", SUBNORMAL_PROBE, mode], capture_output=True, text=True, check=True)
+    return out.stdout.split()
+
+
+x86_only = pytest.mark.skipif(platform.machine().lower() not in ("x86_64", "amd64"), reason="flush-to-zero is x86")
+
+
+@x86_only
+def test_worker_processes_flush_subnormals_in_every_thread():
+    kept, total = subnormal_probe("default")
+    assert kept == total  # IEEE default: 1e-39 × 1 stays 1e-39, in both threads
+    kept, _ = subnormal_probe("worker")
+    assert kept == "0"  # the main thread and the pool thread it started both flush
+
+
+@x86_only
+def test_in_process_training_gives_the_callers_thread_its_mode_back():
+    inside, after, main_thread_keeps_subnormals = subnormal_probe("scoped")
+    assert inside == "0"  # inside the block both threads flush
+    assert main_thread_keeps_subnormals == "True"  # after it, the caller's own thread is IEEE again ...
+    assert 0 < int(after) < 1 << 22  # ... and only the pool thread started inside the block goes on flushing

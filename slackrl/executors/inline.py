@@ -9,6 +9,7 @@ import torch
 
 from slackrl.executors import Job, OnRecords
 from slackrl.records import CallbackSink
+from slackrl.runtime import subnormals_flushed
 
 
 class InlineExecutor:
@@ -18,9 +19,10 @@ class InlineExecutor:
         self.device, self.threads = device, threads
 
     def run(self, jobs: Sequence[Job], on_records: OnRecords) -> None:
-        if self.threads:
-            torch.set_num_threads(self.threads)
         sink = CallbackSink(lambda record: on_records([record]))
         stop = threading.Event()
-        for job in jobs:
-            job.run(sink, self.device, stop)
+        with subnormals_flushed():  # before torch's threads start, so that they flush too
+            if self.threads:
+                torch.set_num_threads(self.threads)
+            for job in jobs:
+                job.run(sink, self.device, stop)

@@ -14,6 +14,7 @@ from typing import Sequence
 
 from slackrl.executors import Job, OnRecords
 from slackrl.records import Record
+from slackrl.runtime import prepare_worker_process
 
 _QUEUE = None
 _STOP = None
@@ -44,10 +45,10 @@ def _init_worker(q, stop, threads: int, driver_pid: int | None = None) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the driver decides how to stop
     if driver_pid is not None:
         threading.Thread(target=_exit_with_driver, args=(driver_pid,), daemon=True, name="exit-with-driver").start()
-    import torch
-
+    prepare_worker_process(threads)
     if threads:
-        torch.set_num_threads(threads)
+        import torch
+
         torch.set_num_interop_threads(1)
 
 

@@ -22,9 +22,12 @@ class _RayQueueSink:
 def _run_on_ray(job: Job, q, device: str, threads: int) -> None:
     import torch
 
-    if threads:
-        torch.set_num_threads(threads)
-    job.run(_RayQueueSink(q), device)
+    from slackrl.runtime import subnormals_flushed
+
+    with subnormals_flushed():  # a Ray worker process may run other code afterwards
+        if threads:
+            torch.set_num_threads(threads)
+        job.run(_RayQueueSink(q), device)
 
 
 class RayExecutor:
