@@ -78,7 +78,8 @@ class TrainConfig:
     log_std_max: float = 2.0
     """Upper clamp of the actor's log σ."""
     precision: Precision = "fp32"
-    """'fp32', or 'bf16' autocast of the matmuls (float32 master weights, losses and optimiser state)."""
+    """'fp32', or 'bf16' matmuls (as autocast does them, from bf16 copies of the float32 master weights, made
+    once per weight change; losses and optimiser state stay float32)."""
     checkpoint_every: int = 50
     """Save a resumable checkpoint every this many episodes of a member (0 disables)."""
 

@@ -6,14 +6,13 @@ then summed over the active members, so each member's gradient equals the gradie
 
 from __future__ import annotations
 
-import contextlib
 from typing import Sequence
 
 import numpy as np
 import torch
 
 from slackrl.config import TrainConfig
-from slackrl.nets import Actor, TwinCritic, member_generators
+from slackrl.nets import Actor, TwinCritic, member_generators, set_compute_dtype
 from slackrl.optim import BatchedAdam, BatchedOptimizer
 from slackrl.squash import make_squash
 from slackrl.target import PolyakTarget, TargetUpdate
@@ -98,6 +97,7 @@ class Learner:
             self.temperature = AutoTemperature(M, self.target_entropy, config.init_alpha)
         for module in (self.actor, self.critic, self.critic_target, self.temperature):
             module.to(self.device)
+            set_compute_dtype(module, torch.bfloat16 if config.precision == "bf16" else torch.float32)
 
         self.actor_opt = make_optimizer(config.optimizer, self.actor.parameters(), config.lr)
         self.critic_opt = make_optimizer(config.optimizer, self.critic.parameters(), config.lr)
@@ -115,11 +115,6 @@ class Learner:
     def _device_gens(seeds: Sequence[int], stream: int, device: torch.device) -> list[torch.Generator]:
         return [torch.Generator(device=device).manual_seed(g.initial_seed()) for g in member_generators(seeds, stream)]
 
-    def _autocast(self):
-        if self.config.precision == "bf16":
-            return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16)
-        return contextlib.nullcontext()
-
     def _noise(self, gens: Sequence[torch.Generator], active: np.ndarray, batch: int) -> torch.Tensor:
         """ε ~ N(0, I) of shape (M, batch, |A|), member m's drawn from gens[m] only where active[m]."""
         noise = torch.zeros(self.members, batch, self.act_dim, device=self.device)
@@ -131,8 +126,7 @@ class Learner:
     def act(self, obs: np.ndarray, explore: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Sampled actions in (−1, 1) and their ln π for obs (M, obs_dim); members with explore False get 0."""
         obs_t = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device).unsqueeze(1)
-        with self._autocast():
-            action, log_pi = self.actor.sample(obs_t, self._noise(self.rollout_gens, explore, 1))
+        action, log_pi = self.actor.sample(obs_t, self._noise(self.rollout_gens, explore, 1))
         return action.squeeze(1).float().cpu().numpy(), log_pi.squeeze(1).float().cpu().numpy()
 
     def uniform_actions(self, members: np.ndarray) -> np.ndarray:
@@ -156,29 +150,26 @@ class Learner:
         alpha = self.temperature.alpha()
 
         # Critic target (eq. 5): y = r + γ (1 − terminated) (min_i Q̄_i(s', a') − α ln π(a'|s')).
-        with torch.no_grad(), self._autocast():
+        with torch.no_grad():
             next_act, next_log_pi = self.actor.sample(next_obs, self._noise(self.update_gens, active, cfg.batch_size))
             next_q = self.critic_target(next_obs, next_act).min(dim=1).values
             y = td_target(rew, term, next_q, next_log_pi, alpha, cfg.gamma)
-        with self._autocast():
-            q = self.critic(obs, act)
+        q = self.critic(obs, act)
         critic_loss = (0.5 * (q - y[:, None]).pow(2)).mean(-1).sum(1)
         self.critic_opt.zero_grad(set_to_none=True)
         masked_sum(critic_loss).backward()
         self.critic_opt.step(active=step_mask)
 
         # Actor (eq. 6): mean(α ln π(a|s) − min_i Q_i(s, a)), a reparameterised; no gradient into the critics.
-        with self._autocast():
-            new_act, log_pi = self.actor.sample(obs, self._noise(self.update_gens, active, cfg.batch_size))
-            q_pi = self.critic(obs, new_act).min(dim=1).values
+        new_act, log_pi = self.actor.sample(obs, self._noise(self.update_gens, active, cfg.batch_size))
+        q_pi = self.critic(obs, new_act).min(dim=1).values
         actor_loss = (alpha[:, None] * log_pi - q_pi).mean(-1)
         self.actor_opt.zero_grad(set_to_none=True)
         masked_sum(actor_loss).backward(inputs=list(self.actor.parameters()))
         self.actor_opt.step(active=step_mask)
 
         # Temperature (eq. 8 or 10) and, for slack members, Δ (eq. 12).
-        with self._autocast():
-            temp = self.temperature.losses(obs, log_pi.detach())
+        temp = self.temperature.losses(obs, log_pi.detach())
         self.temperature_opt.zero_grad(set_to_none=True)
         masked_sum(sum(v for k, v in temp.items() if k.endswith("_loss"))).backward()
         self.temperature_opt.step(active=step_mask)

@@ -27,14 +27,37 @@ def member_generators(seeds: Sequence[int], stream: int) -> list[torch.Generator
     return gens
 
 
+class _UseLowPrecisionCopy(torch.autograd.Function):
+    """Forward: a ready low-precision copy of ``weight``; backward: the gradient, cast back, to ``weight`` itself
+    (what autocast's cast does, without casting the weight again on every forward pass)."""
+
+    @staticmethod
+    def forward(ctx, weight: torch.Tensor, copy: torch.Tensor) -> torch.Tensor:
+        ctx.dtype = weight.dtype
+        return copy.view_as(copy)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        return grad.to(ctx.dtype), None
+
+
 class BatchedLinear(nn.Module):
-    """y = x W + b for each of M × C independent layers."""
+    """y = x W + b for each of M × C independent layers, computed in ``compute_dtype``.
+
+    With ``compute_dtype = torch.bfloat16`` (precision "bf16") the matmul runs in bf16 while the float32 weights
+    stay the master copy, as under autocast; but the bf16 copies are made once per change of the weights (an
+    optimiser step, a target update: the tensors' version counters tell) rather than on every forward pass.
+    An update reads the actor's weights three times and the critics' twice between steps. Code that writes the
+    weights behind autograd's back (a fused kernel) must bump their version, as BatchedAdam does.
+    """
 
     def __init__(self, members: int, copies: int, fan_in: int, fan_out: int) -> None:
         super().__init__()
         self.members, self.copies, self.fan_in, self.fan_out = members, copies, fan_in, fan_out
         self.weight = nn.Parameter(torch.empty(members, copies, fan_in, fan_out))
         self.bias = nn.Parameter(torch.empty(members, copies, 1, fan_out))
+        self.compute_dtype = torch.float32
+        self._copies: tuple[tuple, torch.Tensor, torch.Tensor] | None = None
 
     @torch.no_grad()
     def reset_parameters(self, gens: Sequence[torch.Generator]) -> None:
@@ -46,11 +69,32 @@ class BatchedLinear(nn.Module):
             self.weight[m].copy_(w)
             self.bias[m].copy_(b)
 
+    def _parameters_in(self, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
+        """Weight and bias as ``dtype``: the parameters themselves, or their cached copies."""
+        if dtype == self.weight.dtype:
+            return self.weight, self.bias
+        key = (dtype, self.weight.device, self.weight._version, self.bias._version)
+        if self._copies is None or self._copies[0] != key:
+            self._copies = (key, self.weight.detach().to(dtype), self.bias.detach().to(dtype))
+        _, weight, bias = self._copies
+        if torch.is_grad_enabled() and self.weight.requires_grad:
+            return _UseLowPrecisionCopy.apply(self.weight, weight), _UseLowPrecisionCopy.apply(self.bias, bias)
+        return weight, bias
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """x of shape (M·C, B, in), member-major, → a fresh (M·C, B, out) tensor (not a view, so the
-        in-place ReLU after it needs no autograd copy)."""
+        """x of shape (M·C, B, in), member-major, → a fresh (M·C, B, out) tensor in ``compute_dtype`` (not a
+        view, so the in-place ReLU after it needs no autograd copy)."""
         mc = self.members * self.copies
-        return torch.baddbmm(self.bias.view(mc, 1, self.fan_out), x, self.weight.view(mc, self.fan_in, self.fan_out))
+        weight, bias = self._parameters_in(self.compute_dtype)
+        x = x.to(self.compute_dtype)
+        return torch.baddbmm(bias.view(mc, 1, self.fan_out), x, weight.view(mc, self.fan_in, self.fan_out))
+
+
+def set_compute_dtype(module: nn.Module, dtype: torch.dtype) -> None:
+    """Run every batched linear layer inside ``module`` in ``dtype`` (float32 or bfloat16)."""
+    for layer in module.modules():
+        if isinstance(layer, BatchedLinear):
+            layer.compute_dtype = dtype
 
 
 class BatchedRMSNorm(nn.Module):

@@ -127,4 +127,6 @@ class BatchedAdam(BatchedOptimizer):
                 weights, grads, exp_avgs, exp_avg_sqs, [], steps, lr=group["lr"], beta1=beta1, beta2=beta2,
                 weight_decay=0.0, eps=group["eps"], amsgrad=False, maximize=False,
             )
+            for p in params:  # the kernel writes through raw pointers: tell the bf16 weight copies (nets.py)
+                torch.autograd.graph.increment_version(p)
         return None
