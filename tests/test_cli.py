@@ -59,7 +59,7 @@ def test_train_runs_status_eval_end_to_end(tmp_path):
     assert invoke("eval", "--db", db, "--episodes", "2", "--perturb").output.startswith("tested 0")
     reported = invoke("report", "--db", db, "--experiment", "cli")
     assert reported.exit_code == 0, reported.output
-    report_dir = tmp_path / "r" / "cli" / "report"
+    report_dir = tmp_path / "r" / "s-cli" / "report"  # named after the database, like its policies
     assert (report_dir / "report.html").is_file() and (report_dir / "fig2_returns.png").is_file()
     unknown = runner.invoke(app, ["report", "--db", db, "--experiment", "nope"])
     assert unknown.exit_code == 2 and "nope" in unknown.output
@@ -186,7 +186,7 @@ def test_eval_without_finished_runs_and_unknown_run(tmp_path):
     assert unknown.exit_code == 2 and "unknown run 42" in unknown.output
 
 
-def test_two_databases_in_one_folder_keep_their_own_policy_files(tmp_path):
+def test_two_databases_in_one_folder_keep_their_own_policy_files_and_reports(tmp_path):
     dbs = [str(tmp_path / "a.db"), str(tmp_path / "b.db")]
     for db, seed in zip(dbs, ("1", "2")):
         result = invoke("train", "--task", "Pendulum-v1", "--method", "sac", "--seed", seed, "--steps", "200",
@@ -195,3 +195,6 @@ def test_two_databases_in_one_folder_keep_their_own_policy_files(tmp_path):
     paths = [results.runs(db).policy_path[0] for db in dbs]  # run 1 of each database
     assert [os.path.basename(p) for p in paths] == ["a-run-1.pt", "b-run-1.pt"]
     assert all(os.path.isfile(p) for p in paths)
+    for db in dbs:  # the same experiment name in both: each report goes into its own folder
+        assert invoke("report", "--db", db, "--experiment", "two").exit_code == 0
+    assert all((tmp_path / f"{name}-two" / "report" / "report.html").is_file() for name in ("a", "b"))

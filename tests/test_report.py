@@ -261,9 +261,9 @@ def test_bad_options(db, tmp_path):
     assert parse_formats("PNG, pdf,png") == ("png", "pdf")
 
 
-def test_default_out_dir_is_beside_the_database():
-    assert default_out_dir("results/slackrl.db", "demo") == Path("results/demo/report")
-    assert default_out_dir("/x/y.db", "a/b") == Path("/x/a_b/report")
+def test_default_out_dir_is_beside_the_database_and_named_after_it():
+    assert default_out_dir("results/slackrl.db", "demo") == Path("results/slackrl-demo/report")
+    assert default_out_dir("/x/y.db", "a/b") == Path("/x/y-a_b/report")
     assert default_out_dir(":memory:", "demo") == Path("results/demo/report")
 
 

@@ -57,11 +57,12 @@ def parse_formats(text: str | Iterable[str]) -> tuple[str, ...]:
 
 
 def default_out_dir(db: str | Path | sqlite3.Connection, experiment: str) -> Path:
-    """``<folder of the database>/<experiment>/report`` (results/<experiment>/report for the default database)."""
+    """``<folder of the database>/<database name>-<experiment>/report`` (results/slackrl-demo/report for the
+    default database): results/a.db and results/b.db never write into one folder, as with policy files."""
     safe = re.sub(r"[^\w.+-]", "_", experiment) or "experiment"
     if isinstance(db, sqlite3.Connection) or str(db) == ":memory:":
         return Path("results") / safe / "report"
-    return Path(db).parent / safe / "report"
+    return Path(db).parent / f"{Path(db).stem}-{safe}" / "report"
 
 
 FIGURE_CAPTIONS = {
