@@ -165,6 +165,7 @@ def eval_(
 ) -> None:
     """Test every finished run that lacks tests: deterministic actions, and perturbed ones with --perturb."""
     from slackrl.eval_driver import run_eval
+    from slackrl.progress import interrupted_or_failed_status
 
     def body() -> int:
         if render is not None:
@@ -175,7 +176,7 @@ def eval_(
             err_console.print(f"[red]run {rid}:[/] {error}", highlight=False)
         if summary.interrupted:
             err_console.print("[yellow]interrupted:[/] rerun to finish the remaining tests")
-        return 1 if (summary.errors or summary.interrupted) else 0
+        return interrupted_or_failed_status(summary.interrupted, bool(summary.errors))
 
     guarded(body)
 

@@ -64,7 +64,7 @@ class SweepProgress:
                 self.progress.update(self.bar, advance=max(delta, 0))
 
     def print_summary(self, summary: SweepSummary) -> int:
-        """Print what happened; return the exit status (1 when anything failed or was interrupted)."""
+        """Print what happened; return the exit status (130 when interrupted, 1 when a run failed, else 0)."""
         c = self.console
         c.print(
             f"[bold]{summary.experiment}[/]: {summary.total} runs · trained {len(summary.trained)} · finished"
@@ -77,4 +77,9 @@ class SweepProgress:
             c.print(f"[red]run {run_id} failed:[/] {error}", highlight=False)
         if summary.interrupted:
             c.print("[yellow]interrupted:[/] unfinished runs are marked 'interrupted'; rerun the same command to resume")
-        return 1 if (summary.failed or summary.interrupted) else 0
+        return interrupted_or_failed_status(summary.interrupted, bool(summary.failed))
+
+
+def interrupted_or_failed_status(interrupted: bool, failed: bool) -> int:
+    """A command's exit status: 130 (128 + SIGINT, what a shell expects after Ctrl-C), 1 (something failed) or 0."""
+    return 130 if interrupted else 1 if failed else 0

@@ -285,6 +285,42 @@ def test_driver_killed_repeatedly_at_random_points(tmp_path, trainers):
     assert sorted(p.name for p in (db.parent / "checkpoints").glob("*")) == []  # stale checkpoints of killed drivers are gone too
 
 
+@pytest.mark.slow
+def test_ctrl_c_stops_a_pool_sweep_cleanly_and_a_rerun_finishes_it(tmp_path, trainers):
+    """Ctrl-C on a two-worker sweep (SIGINT to the whole process group, as a terminal sends it): the driver stops its
+    workers, marks what was training 'interrupted', exits 130 with nothing left running; a rerun finishes it."""
+    episodes_per_run = 6
+    config = write_config(tmp_path / "exp.toml", "ctrlc", ["Pendulum-v1"], ["sac", "slack"], [0, 1], episodes_per_run, 1)
+    db = tmp_path / "r" / "ctrlc.db"
+    args = ["-e", "ctrlc", "--config", str(config), "--db", str(db), "-w", "2", "-g", "1"]  # four groups, two at a time
+    first = trainers(args)
+
+    def two_runs_past_a_checkpoint():
+        runs = read_runs(db)
+        return sum(run["status"] == "running" and (run["checkpoint_episode"] or 0) >= 1 for run in runs.values()) >= 2
+
+    wait_for(two_runs_past_a_checkpoint, "two runs training past a checkpoint", first.proc, log=first.log)
+    os.killpg(first.sid, signal.SIGINT)
+    assert first.wait(60) == 130, first.output()
+    assert "interrupted" in first.output()
+    wait_for(lambda: not session_processes(first.sid), "the workers to exit", timeout=60)
+    assert integrity(db) == "ok"
+    runs = read_runs(db)
+    assert not any(run["status"] == "running" or run["owner"] for run in runs.values()), runs
+    interrupted = [r for r, run in runs.items() if run["status"] == "interrupted"]
+    assert len(interrupted) >= 2 and sum(bool(runs[r]["checkpoint_path"]) for r in interrupted) >= 2  # resumable
+    before = finished_rows(db)
+
+    second = trainers(args, name="rerun")
+    assert second.wait() == 0, second.output()
+    episodes = check_db(db)
+    runs = read_runs(db)
+    assert len(runs) == 4 and all(run["status"] == "finished" for run in runs.values())
+    for run_id, rows in before.items():
+        assert episodes[run_id] == rows, f"finished run {run_id} was touched by the rerun"
+    assert all(len(episodes[r]) == episodes_per_run for r in runs)
+
+
 def test_records_lost_in_flight_resume_from_the_recorded_checkpoint(tmp_path, one_torch_thread):
     """A worker saved a checkpoint whose record (and an earlier episode's) never reached the database, as when
     the driver dies with records still queued: the resume must start from the checkpoint the database knows."""
