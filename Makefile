@@ -26,7 +26,7 @@ bench: install ## throughput benchmark against Stable-Baselines3 (appends to BEN
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[bench]"
 	$(BIN)/python benchmarks/throughput.py
 
-bench-precision: install ## bf16 against fp32 learning on the 'precision' experiment (~20 min on 2 cores; appends to BENCHMARKS.md)
+bench-precision: install ## bf16 against fp32 learning on the 'precision' experiment (~35 min on 2 cores; appends to BENCHMARKS.md)
 	$(BIN)/python benchmarks/precision.py
 
 clean-results: ## delete everything under results/ (the database, policies, checkpoints, reports)
