@@ -162,6 +162,18 @@ def dead_pid() -> int:
     return proc.pid
 
 
+def rerun_finishes_the_sweep(trainers, args: list[str], db: Path, finished_before: dict[int, list[tuple]],
+                             episodes_per_run: int) -> None:
+    """Rerun the same command: all four runs finish with full curves, and runs finished before keep their rows."""
+    final = trainers(args, name="rerun")
+    assert final.wait() == 0, final.output()
+    runs = read_runs(db)
+    episodes = check_db(db)
+    assert len(runs) == 4 and all(run["status"] == "finished" for run in runs.values())
+    for run_id, rows in finished_before.items():
+        assert episodes[run_id] == rows, f"finished run {run_id} was touched by the rerun"
+    assert all(len(episodes[r]) == episodes_per_run for r in runs)
+
 # ----------------------------------------------------------------------------- SIGKILL and resume
 @pytest.mark.slow
 def test_sigkilled_sweep_resumes_without_touching_finished_runs(tmp_path, trainers):
@@ -274,14 +286,7 @@ def test_driver_killed_repeatedly_at_random_points(tmp_path, trainers):
         finished_seen = now_finished
     assert kills >= 2, "the sweep must have been killed several times"
 
-    final = trainers(args, name="final")
-    assert final.wait() == 0, final.output()
-    runs = read_runs(db)
-    episodes = check_db(db)
-    assert len(runs) == 4 and all(run["status"] == "finished" for run in runs.values())
-    for run_id, rows in finished_seen.items():
-        assert episodes[run_id] == rows
-    assert all(len(episodes[r]) == episodes_per_run for r in runs)
+    rerun_finishes_the_sweep(trainers, args, db, finished_seen, episodes_per_run)
     assert sorted(p.name for p in (db.parent / "checkpoints").glob("*")) == []  # stale checkpoints of killed drivers are gone too
 
 
@@ -311,14 +316,7 @@ def test_ctrl_c_stops_a_pool_sweep_cleanly_and_a_rerun_finishes_it(tmp_path, tra
     assert len(interrupted) >= 2 and sum(bool(runs[r]["checkpoint_path"]) for r in interrupted) >= 2  # resumable
     before = finished_rows(db)
 
-    second = trainers(args, name="rerun")
-    assert second.wait() == 0, second.output()
-    episodes = check_db(db)
-    runs = read_runs(db)
-    assert len(runs) == 4 and all(run["status"] == "finished" for run in runs.values())
-    for run_id, rows in before.items():
-        assert episodes[run_id] == rows, f"finished run {run_id} was touched by the rerun"
-    assert all(len(episodes[r]) == episodes_per_run for r in runs)
+    rerun_finishes_the_sweep(trainers, args, db, before, episodes_per_run)
 
 
 def test_records_lost_in_flight_resume_from_the_recorded_checkpoint(tmp_path, one_torch_thread):
