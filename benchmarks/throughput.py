@@ -287,6 +287,23 @@ def combine_rounds(rounds: list[dict]) -> dict:
                                                     "round_rates": [r["updates_rate"] for r in rounds]}
 
 
+def round_schedule(cases: list[str], isas: list[str], rounds: int) -> list[tuple[str, str]]:
+    """(ISA, case) in running order: every round runs each ISA's cases, every other round in reverse order
+    (A B B A …), so that a drift in the machine's speed that is linear over a pair of rounds reaches a case
+    and its reference alike."""
+    return [(isa, n) for r in range(rounds) for isa in isas for n in (cases if r % 2 == 0 else cases[::-1])]
+
+
+def paired_ratio(rates: list[float], ref_rates: list[float]) -> tuple[float, list[float]]:
+    """A case against its reference over ``--rounds``: the median of the per-round ratios (each round's case
+    against the same round's reference, measured minutes apart rather than tens of minutes), and those ratios.
+    When a round of either is missing the rounds cannot be paired: the ratio of the medians, and no list."""
+    if len(rates) == len(ref_rates) and all(x > 0 for x in ref_rates):
+        per_round = [a / b for a, b in zip(rates, ref_rates)]
+        return statistics.median(per_round), per_round
+    return statistics.median(rates) / statistics.median(ref_rates), []
+
+
 def case_command(name: str, args: argparse.Namespace, result: Path, isa: str, *extra: str) -> list[str]:
     settings = ["--task", args.task, "--learning-starts", args.learning_starts, "--warmup", args.warmup, "--steps",
                 args.steps, "--members", args.members, "--gpu-members", args.gpu_members, "--isa", isa]
@@ -328,11 +345,19 @@ def reference(results: dict, isa: str, ref: str) -> tuple[str | None, float | No
     return (max(have)[1], max(have)[0]) if have else (None, None)
 
 
-def row(label: str, s: dict, ref_label: str, ref_rate: float | None) -> dict:
+def ratio_to(results: dict, isa: str, case: dict, ref: str) -> tuple[float | None, list[float]]:
+    """A case's ratio to its reference under one ISA (:func:`paired_ratio`), or None without a reference."""
+    name, rate = reference(results, isa, ref)
+    if not rate:
+        return None, []
+    return paired_ratio(case["round_rates"], results[(isa, name)]["round_rates"])
+
+
+def row(label: str, s: dict, ref_label: str, ratio: float | None) -> dict:
     """One case's row of the table."""
     worst = f"({s['worst']['role']})"
     return {"case": label, "ISA": s["isa"], "layout": s["layout"], "env-steps/s": s["env_rate"],
-            "member-updates/s": s["updates_rate"], "ratio": ratio_text(s["updates_rate"] / ref_rate if ref_rate else None),
+            "member-updates/s": s["updates_rate"], "ratio": ratio_text(ratio),
             "vs": ref_label, "peak RSS": ", ".join(f"{p['role']} {fmt_mb(p['peak_rss'])}" for p in s["processes"]),
             "buffers (raw)": f"{fmt_mb(s['gpu']['buffer_bytes'])} on GPU" if s.get("gpu")
             else f"{fmt_mb(s['worst']['buffer_bytes'])} {worst}",
@@ -351,9 +376,11 @@ def target_lines(args, labels: dict, results: dict, isas: list[str]) -> list[str
             elif s is None or not ref_rate:
                 verdict, value = "n/a", "not measured"
             else:
-                r = s["updates_rate"] / ref_rate
+                r, per_round = ratio_to(results, isa, s, ref_case)
                 verdict = "PASS" if r >= goal else "FAIL"
-                value = f"{ratio_text(r)} ({s['updates_rate']:.1f} / {ref_rate:.1f} member-updates/s of {labels[ref]})"
+                rates = f"{s['updates_rate']:.1f} / {ref_rate:.1f} member-updates/s of {labels[ref]}"
+                value = (f"{ratio_text(r)}, the median of the rounds' {', '.join(ratio_text(x) for x in per_round)} "
+                         f"(medians {rates})" if len(per_round) > 1 else f"{ratio_text(r)} ({rates})")
             lines.append(f"- **{verdict}** [{took}] {claim.format(**fill)}: {value}")
     judged = [(n, s) for (_, n), s in results.items() if n.startswith("slackrl") and not s.get("gpu")]
     if judged:
@@ -376,8 +403,8 @@ def report(args, labels: dict, results: dict, skipped: dict, isas: list[str], he
             rows.append({"case": labels[name], "ISA": isa, "layout": skipped[(isa, name)]})
             continue
         s = results[(isa, name)]
-        ref, ref_rate = reference(results, isa, CASES[name].vs)
-        rows.append(row(labels[name], s, labels.get(ref, "—"), ref_rate))
+        ref, _ = reference(results, isa, CASES[name].vs)
+        rows.append(row(labels[name], s, labels.get(ref, "—"), ratio_to(results, isa, s, CASES[name].vs)[0]))
         per_round = ", ".join(f"{x:.1f}" for x in s["round_rates"])
         notes.append(f"{name} [{s['isa']}]: {s['runs']} run(s), {s['how']}, median per run {s['per_run_median']:.1f} "
                      f"env-steps/s, updates per env step {s['updates_per_step']:.3f}, case wall {s['case_wall_s']:.0f} s"
@@ -425,7 +452,7 @@ def main(argv: list[str] | None = None) -> int:
     rounds: dict[tuple[str, str], list[dict]] = {}
     skipped: dict[tuple[str, str], str] = {}
     workdir = Path(tempfile.mkdtemp(prefix="slackrl-bench-"))
-    schedule = [(isa, n) for _ in range(args.rounds) for isa in isas for n in named]  # drift hits every case alike
+    schedule = round_schedule(named, isas, args.rounds)
     for i, (isa, name) in enumerate(schedule, 1):
         step = f"[{i}/{len(schedule)}] {name} [{isa}]:"
         if (isa, name) in skipped:
@@ -481,14 +508,15 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                                 epilog=f"cases, in order: {', '.join(CASES)}. See benchmarks/README.md.")
     p.add_argument("--quick", action="store_true", help="a smoke run (learning_starts 100, warm-up 50, 100 measured "
                    "steps); appends nothing unless --markdown is given")
-    p.add_argument("--steps", type=int, help="env steps measured per run after learning_starts + warm-up (default 3000)")
+    p.add_argument("--steps", type=int, help="env steps measured per run after learning_starts + warm-up (default 1000)")
     p.add_argument("--learning-starts", type=int, help="random-action env steps before the first update (default 1000)")
-    p.add_argument("--warmup", type=int, help="env steps after learning_starts that are not measured (default 500)")
+    p.add_argument("--warmup", type=int, help="env steps after learning_starts that are not measured (default 300)")
     p.add_argument("--members", type=int, default=12, help="members of the slackrl CPU sweeps (default 12)")
     p.add_argument("--gpu-members", type=int, default=24, help="members of the GPU group (default 24)")
     p.add_argument("--sb3-procs", type=int, help="SB3 1-thread processes (default: os.cpu_count())")
     p.add_argument("--checkpoint-every", type=int, help="slackrl checkpoint_every (default slackrl's; 0: none)")
-    p.add_argument("--rounds", type=int, default=1, help="run the case list N times, interleaved; report medians")
+    p.add_argument("--rounds", type=int, help="run the case list N times, interleaved; report medians and judge each "
+                   "ratio by the median of its rounds' ratios (default 3; --quick: 1)")
     p.add_argument("--cases", default="all", help=f"comma-separated subset of: {', '.join(CASES)} (default all)")
     p.add_argument("--isa", choices=tuple(ISA_ENV), default="native",
                    help="avx2: run the cases natively, then again with torch, oneDNN and MKL held to AVX2")
@@ -499,8 +527,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     for hidden, kind, default in (("--case", str, None), ("--result", str, None), ("--seed", int, 0), ("--threads", int, 0)):
         p.add_argument(hidden, type=kind, default=default, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
-    for name, full, small in (("steps", 3000, 100), ("learning_starts", 1000, 100), ("warmup", 500, 50),
-                              ("case_timeout", 3600.0, 900.0)):
+    for name, full, small in (("steps", 1000, 100), ("learning_starts", 1000, 100), ("warmup", 300, 50),
+                              ("rounds", 3, 1), ("case_timeout", 3600.0, 900.0)):
         if getattr(args, name) is None:
             setattr(args, name, small if args.quick else full)
     for name in ("steps", "members", "gpu_members", "rounds"):

@@ -60,6 +60,38 @@ def test_sb3_best_is_the_faster_layout_of_the_same_isa():
     assert throughput_py.reference(results, "avx2", "slackrl-m1") == (None, None)
 
 
+def test_every_other_round_runs_the_cases_in_reverse():
+    order = throughput_py.round_schedule(["a", "b", "c"], ["native", "avx2"], 3)
+    assert order == [("native", "a"), ("native", "b"), ("native", "c"), ("avx2", "a"), ("avx2", "b"), ("avx2", "c"),
+                     ("native", "c"), ("native", "b"), ("native", "a"), ("avx2", "c"), ("avx2", "b"), ("avx2", "a"),
+                     ("native", "a"), ("native", "b"), ("native", "c"), ("avx2", "a"), ("avx2", "b"), ("avx2", "c")]
+
+
+def test_ratio_over_rounds_is_the_median_of_each_rounds_ratio():
+    # the machine ran ~30 % slower in round 2: per round 128/100, 100/70, 150/110 = 1.28, 1.43, 1.36
+    ratio, per_round = throughput_py.paired_ratio([128.0, 100.0, 150.0], [100.0, 70.0, 110.0])
+    assert per_round == pytest.approx([1.28, 10 / 7, 15 / 11])
+    assert ratio == pytest.approx(15 / 11)  # the ratio of the medians would be 128 / 100
+
+
+def test_rounds_that_cannot_be_paired_fall_back_to_the_ratio_of_medians():
+    ratio, per_round = throughput_py.paired_ratio([150.0, 60.0], [100.0, 50.0, 120.0])
+    assert per_round == [] and ratio == pytest.approx(105.0 / 100.0)
+
+
+def test_a_target_is_judged_on_the_paired_rounds():
+    def case(rates: list[float]) -> dict:
+        return {"round_rates": rates, "updates_rate": sorted(rates)[1], "isa": "AVX2", "over": 300 * 2**20,
+                "worst": {"role": "driver"}}
+
+    results = {("avx2", "slackrl-m1"): case([128.0, 100.0, 150.0]), ("avx2", "sb3-1proc"): case([100.0, 70.0, 110.0])}
+    labels = {"slackrl-m1": "slackrl, M = 1", "sb3-1proc": "SB3 SAC, 1 process"}
+    args = throughput_py.parse_args(["--cases", "slackrl-m1,sb3-1proc"])
+    line = next(x for x in throughput_py.target_lines(args, labels, results, ["avx2"]) if "one member" in x)
+    assert line.startswith("- **PASS** [AVX2] one member fp32 ≥ 1.3 × SB3 1 process: 1.36×")  # 1.28× unpaired
+    assert "1.28×, 1.43×, 1.36×" in line
+
+
 def test_children_peak_rss_counts_a_reaped_child():
     # a fresh interpreter, so that no earlier child of this test process sets the maximum
     script = (
