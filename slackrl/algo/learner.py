@@ -154,7 +154,9 @@ class Learner:
         return [torch.Generator(device=device).manual_seed(g.initial_seed()) for g in member_generators(seeds, stream)]
 
     def _noise(self, gens: Sequence[torch.Generator], active: np.ndarray, batch: int) -> torch.Tensor:
-        """ε ~ N(0, I) of shape (M, batch, |A|), member m's drawn from gens[m] only where active[m]."""
+        """ε ~ N(0, I) of shape (M, batch, |A|), member m's drawn from gens[m] only where active[m] (zero elsewhere)."""
+        if active.all():
+            return torch.stack([torch.randn(batch, self.act_dim, generator=g, device=g.device) for g in gens]).to(self.device)
         noise = torch.zeros(self.members, batch, self.act_dim, device=self.device)
         for m in np.flatnonzero(active):
             noise[m] = torch.randn(batch, self.act_dim, generator=gens[m], device=gens[m].device).to(self.device)
@@ -220,6 +222,8 @@ class Learner:
     def _member_masks(self, active: np.ndarray) -> tuple[Callable[[torch.Tensor], torch.Tensor], torch.Tensor | None]:
         """The sum over the active members of a per-member (M,) loss, and the optimisers' member mask (None when
         every member is active: their unmasked fast path)."""
+        if active.all():  # a plain sum: the same numbers as the masked one, in fewer operations
+            return (lambda per_member: per_member.sum()), None
         mask = torch.as_tensor(active, device=self.device)
         zero = torch.zeros((), device=self.device)
         return (lambda per_member: torch.where(mask, per_member, zero).sum()), (None if active.all() else mask)

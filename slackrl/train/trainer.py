@@ -258,13 +258,15 @@ class GroupTrainer:
         batch = self.buffer.sample(self.cfg.batch_size, self.learner.replay_rngs, ready)
         out = self.learner.update(batch, ready)
         stats = torch.stack([getattr(out, k) for k in STAT_NAMES], dim=1)
-        mask = torch.as_tensor(ready, device=stats.device)
-        self.stat_sums += torch.where(mask[:, None], stats, torch.zeros((), device=stats.device))
-        self.stat_counts[ready] += 1
         checked = torch.stack([getattr(out, k) for k in CHECKED], dim=1)
         bad = ~torch.isfinite(checked)
         bad[:, CHECKED.index("delta_loss")] &= self.learner.temperature.slack_mask()
-        self.nonfinite |= bad & mask[:, None]
+        if not ready.all():  # members that did not update add nothing
+            mask = torch.as_tensor(ready, device=stats.device)[:, None]
+            stats, bad = torch.where(mask, stats, torch.zeros((), device=stats.device)), bad & mask
+        self.stat_sums += stats
+        self.stat_counts[ready] += 1
+        self.nonfinite |= bad
 
     # ----------------------------------------------------------------- episode and member ends
     def _end_episode(self, j: int) -> None:
