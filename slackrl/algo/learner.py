@@ -212,7 +212,7 @@ class Learner:
         actor_loss = (alpha[:, None] * log_pi - q_pi).mean(-1)
         if self.l2c2 is not None:
             actor_loss = actor_loss + self.l2c2.policy_penalty(l2c2_weight, mean[0], log_std[0], mean[1], log_std[1])
-        self._step(self.actor_opt, masked_sum(actor_loss), step_mask, inputs=list(self.actor.parameters()))
+        self._step(self.actor_opt, masked_sum(actor_loss), step_mask, inputs=self.actor_opt.param_groups[0]["params"])
 
         # Temperature (eq. 8 or 10) and, for slack members, Δ (eq. 12); then the targets.
         temp = self._temperature_and_targets(obs, log_pi.detach(), masked_sum, step_mask)
