@@ -110,6 +110,25 @@ def test_inactive_member_does_not_move_and_the_active_one_does(optimizer, target
         assert any(key.startswith(prefix) for key in moved), (prefix, sorted(moved))
 
 
+def test_active_member_of_a_partly_frozen_group_trains_as_it_would_alone():
+    # the masked path (a member frozen) against the every-member-active path (a lone run), for the member that trains
+    config = build_config("sb3", {"hidden": [16], "batch_size": 16})
+    group = Learner(config, OBS, ACT, [1, 2], ["slack", "sac"])
+    lone = Learner(config, OBS, ACT, [1], ["slack"])
+    group_buffer, lone_buffer = ReplayBuffer(2, 100, OBS, ACT), ReplayBuffer(1, 100, OBS, ACT)
+    _fill(group_buffer, 0, 1, 50)
+    _fill(group_buffer, 1, 2, 50)
+    _fill(lone_buffer, 0, 1, 50)
+    for active in [np.array([True, True])] * 3 + [np.array([True, False])] * 10:
+        group.update(group_buffer.sample(16, group.replay_rngs, active), active)
+        lone.update(lone_buffer.sample(16, lone.replay_rngs, active[:1]), active[:1])
+    for module in ("actor", "critic", "critic_target"):
+        g_state, l_state = getattr(group, module).state_dict(), getattr(lone, module).state_dict()
+        for key in l_state:
+            torch.testing.assert_close(g_state[key][0], l_state[key][0], rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(group.temperature.log_alpha[0], lone.temperature.log_alpha[0], rtol=1e-4, atol=1e-6)
+
+
 def _episode_payloads(config, seed: int, tmp_path) -> list[dict]:
     sink = ListSink()
     spec = GroupSpec("Pendulum-v1", config, Budget("episodes", 3),

@@ -226,7 +226,7 @@ class Learner:
             return (lambda per_member: per_member.sum()), None
         mask = torch.as_tensor(active, device=self.device)
         zero = torch.zeros((), device=self.device)
-        return (lambda per_member: torch.where(mask, per_member, zero).sum()), (None if active.all() else mask)
+        return (lambda per_member: torch.where(mask, per_member, zero).sum()), mask
 
     @staticmethod
     def _step(optimizer: BatchedOptimizer, loss: torch.Tensor, step_mask: torch.Tensor | None,
