@@ -46,13 +46,15 @@ class NaNRewardPendulum(PendulumEnv):
 
 GATE_ENV_VAR = "SLACKRL_TEST_GATE"
 """Path of the gate file; unset means GatedPendulum never waits."""
+GATE_STEP_ENV_VAR = "SLACKRL_TEST_GATE_STEP"
+"""Steps after the seeded reset at which GatedPendulum waits for the gate (default ``GATE_AFTER_STEPS``)."""
 GATE_AFTER_STEPS = 100
-"""Steps after the seeded reset at which GatedPendulum waits for the gate."""
 
 
 class GatedPendulum(PendulumEnv):
-    """Pendulum that, when $SLACKRL_TEST_GATE is set, stops at step ``GATE_AFTER_STEPS`` (counted from its
-    seeded reset) until that file exists, after writing ``<gate>.waiting`` to say it got there. This
+    """Pendulum that, when $SLACKRL_TEST_GATE is set, stops at step $SLACKRL_TEST_GATE_STEP (default
+    ``GATE_AFTER_STEPS``, counted from its seeded reset, across episodes) until that file exists, after writing
+    ``<gate>.waiting`` to say it got there. This
     holds a training process at a known point without any timing assumptions; the wait changes no
     random stream, so results equal plain Pendulum-v1's dynamics."""
 
@@ -68,7 +70,7 @@ class GatedPendulum(PendulumEnv):
     def step(self, action):
         self.steps_since_seed += 1
         gate = os.environ.get(GATE_ENV_VAR)
-        if gate and self.steps_since_seed == GATE_AFTER_STEPS:
+        if gate and self.steps_since_seed == int(os.environ.get(GATE_STEP_ENV_VAR, GATE_AFTER_STEPS)):
             Path(f"{gate}.waiting").touch()
             while not Path(gate).exists():
                 time.sleep(0.02)

@@ -266,17 +266,23 @@ def test_ctrl_c_stops_a_pool_sweep_cleanly_and_a_rerun_finishes_it(tmp_path, tra
     """Ctrl-C on a two-worker sweep (SIGINT to the whole process group, as a terminal sends it): the driver stops its
     workers, marks what was training 'interrupted', exits 130 with nothing left running; a rerun finishes it."""
     episodes_per_run = 6
-    config = write_config(tmp_path / "exp.toml", "ctrlc", ["Pendulum-v1"], ["sac", "slack"], [0, 1], episodes_per_run, 1)
+    config = write_config(tmp_path / "exp.toml", "ctrlc", [GATED_TASK], ["sac", "slack"], [0, 1], episodes_per_run, 1)
     db = tmp_path / "r" / "ctrlc.db"
     args = ["-e", "ctrlc", "--config", str(config), "--db", str(db), "-w", "2", "-g", "1"]  # four groups, two at a time
-    first = trainers(args)
+    gate = tmp_path / "gate"
+    # the first two runs hold in their second episode, past the checkpoint of their first, until the gate opens:
+    # the interrupt reaches a sweep with work left whatever the machine's speed
+    first = trainers(args, {"SLACKRL_TEST_GATE": str(gate), "SLACKRL_TEST_GATE_STEP": "300"})
 
     def two_runs_past_a_checkpoint():
         runs = read_runs(db)
         return sum(run["status"] == "running" and (run["checkpoint_episode"] or 0) >= 1 for run in runs.values()) >= 2
 
     wait_for(two_runs_past_a_checkpoint, "two runs training past a checkpoint", first.proc, log=first.log)
+    wait_for(lambda: Path(f"{gate}.waiting").exists(), "a run to reach the gate", first.proc, log=first.log)
     os.killpg(first.sid, signal.SIGINT)
+    time.sleep(0.5)  # the driver sets its stop event first; then the held runs step on and see it
+    gate.touch()
     assert first.wait(60) == 130, first.output()
     assert "interrupted" in first.output()
     wait_for(lambda: not session_processes(first.sid), "the workers to exit", timeout=60)
