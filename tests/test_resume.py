@@ -71,9 +71,12 @@ class Trainer:
         # passive OpenMP waits: two processes with two threads each must not spin against each other on 2 cores
         full_env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_WAIT_POLICY": "PASSIVE", **(env or {})}
         self._out = self.log.open("w")
+        # Ctrl-C as from a terminal: SIGINT at its default, even when this test runs in a background job, whose
+        # commands start with SIGINT ignored (and Python leaves an inherited 'ignore' in place)
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "slackrl.cli", "train", "--quiet", "--device", "cpu", *args],
             cwd=REPO, env=full_env, stdout=self._out, stderr=subprocess.STDOUT, start_new_session=True,
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
         )
         self.sid = self.proc.pid
 
