@@ -54,9 +54,8 @@ GATE_AFTER_STEPS = 100
 class GatedPendulum(PendulumEnv):
     """Pendulum that, when $SLACKRL_TEST_GATE is set, stops at step $SLACKRL_TEST_GATE_STEP (default
     ``GATE_AFTER_STEPS``, counted from its seeded reset, across episodes) until that file exists, after writing
-    ``<gate>.waiting`` to say it got there. This
-    holds a training process at a known point without any timing assumptions; the wait changes no
-    random stream, so results equal plain Pendulum-v1's dynamics."""
+    ``<gate>.waiting`` to say it got there. This holds a training process at a known point without any timing
+    assumptions; the wait changes no random stream, so results equal plain Pendulum-v1's dynamics."""
 
     def __init__(self, **kwargs) -> None:
         super().__init__(**kwargs)

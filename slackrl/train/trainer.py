@@ -37,6 +37,7 @@ STAT_NAMES = ("critic_loss", "actor_loss", "alpha_loss", "delta_loss", "delta")
 """The update statistics averaged over each episode into its record."""
 CHECKED = ("critic_loss", "actor_loss", "alpha_loss", "delta_loss")
 """The losses that fail a member when they stop being finite (a SAC member's Δ loss is NaN by definition)."""
+assert STAT_NAMES[: len(CHECKED)] == CHECKED  # so the checked losses are the first columns of the statistics
 
 
 @dataclass(frozen=True)
@@ -258,8 +259,7 @@ class GroupTrainer:
         batch = self.buffer.sample(self.cfg.batch_size, self.learner.replay_rngs, ready)
         out = self.learner.update(batch, ready)
         stats = torch.stack([getattr(out, k) for k in STAT_NAMES], dim=1)
-        checked = torch.stack([getattr(out, k) for k in CHECKED], dim=1)
-        bad = ~torch.isfinite(checked)
+        bad = ~torch.isfinite(stats[:, : len(CHECKED)])
         bad[:, CHECKED.index("delta_loss")] &= self.learner.temperature.slack_mask()
         if not ready.all():  # members that did not update add nothing
             mask = torch.as_tensor(ready, device=stats.device)[:, None]
