@@ -131,3 +131,43 @@ def test_adaterm_in_one_block_equals_adaterm_in_cache_sized_blocks(monkeypatch) 
         assert torch.equal(a, b)
         for key in ("exp_avg", "exp_var", "dof", "step"):
             assert torch.equal(opt_blocked.state[a][key], opt_whole.state[b][key]), key
+
+
+def test_adaterm_step_counts_written_from_outside_are_read_again() -> None:
+    """Checkpoint code writes single members' step counts into the flat state; a step afterwards must use them, also
+    when they leave the tensors' counts unequal (each tensor's 1 − βᵗ from its own count, as AdaTerm alone gets)."""
+    together = [p.clone().requires_grad_() for p in _tensors(5)]
+    alone = [p.clone().requires_grad_() for p in _tensors(5)]
+    opt, singles = AdaTerm(together), [AdaTerm([p]) for p in alone]
+    gen = torch.Generator().manual_seed(6)
+
+    def step_both() -> None:
+        for a, b in zip(together, alone):
+            a.grad = torch.randn(a.shape, generator=gen)
+            b.grad = a.grad.clone()
+        opt.step()
+        for single in singles:
+            single.step()
+
+    step_both()
+    step_both()  # every tensor at 2 steps: the shared count
+    for state in (opt.state[together[3]], singles[3].state[alone[3]]):
+        state["step"][1] = 7.0  # member 1 of one tensor restored at another count
+    step_both()
+    assert opt.state[together[3]]["step"].tolist() == [3.0, 8.0, 3.0]
+    for a, b in zip(together, alone):
+        assert torch.equal(a, b)
+    # the written count did change that member's step (else the check above would prove nothing)
+    assert not torch.equal(together[3][1], _stepped_without_override())
+
+
+def _stepped_without_override() -> torch.Tensor:
+    """Member 1 of tensor 3 after the same three steps with no count written from outside."""
+    params = [p.clone().requires_grad_() for p in _tensors(5)]
+    opt = AdaTerm(params)
+    gen = torch.Generator().manual_seed(6)
+    for _ in range(3):
+        for p in params:
+            p.grad = torch.randn(p.shape, generator=gen)  # the same draws as the test above
+        opt.step()
+    return params[3][1]

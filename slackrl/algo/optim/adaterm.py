@@ -12,13 +12,13 @@ slow Q2 (:func:`~slackrl.algo.optim.base.stat_axes`). ``step`` has shape (M,) an
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import Callable, Iterable, NamedTuple
 
 import torch
 
 from slackrl.algo.optim.base import BatchedOptimizer
-from slackrl.algo.optim.flat import FlatLayout
+from slackrl.algo.optim.flat import Block, FlatLayout
 
 # The reference implementation clamps w at float32's smallest normal number before taking its log, so
 # w_ν = w - ln w is bounded above by tiny - ln(tiny) ≈ 87.34; that bound normalises the DoF update rate.
@@ -115,18 +115,9 @@ class AdaTerm(BatchedOptimizer):
             return self._flat[index]
         group = self.param_groups[index]
         params, eps, k = group["params"], group["eps"], group["k_dof"]
-        layout = FlatLayout(params)
-        ref = params[0]
-        flat = _FlatState(
-            layout,
-            m=torch.zeros(layout.size, dtype=ref.dtype, device=ref.device),
-            v=torch.full((layout.size,), eps**2, dtype=ref.dtype, device=ref.device),
-            nu=torch.full((layout.slices,), k + eps, dtype=ref.dtype, device=ref.device),
-            steps=torch.zeros(len(params), ref.shape[0], dtype=torch.float32, device=ref.device),
-            work=torch.empty(layout.size, dtype=ref.dtype, device=ref.device),
-            scratch=torch.empty(2, max(b.hi - b.lo for b in layout.blocks()), dtype=ref.dtype, device=ref.device),
-        )
-        views = zip(params, flat.steps, layout.views(flat.m), layout.views(flat.v), layout.stat_views(flat.nu))
+        flat = _FlatState.fresh(FlatLayout(params), params, eps, k)
+        views = zip(params, flat.steps, flat.layout.views(flat.m), flat.layout.views(flat.v),
+                    flat.layout.stat_views(flat.nu))
         for p, step, m, v, nu in views:
             old = self.state[p]
             for key, mine in (("step", step), ("exp_avg", m), ("exp_var", v), ("dof", nu)):
@@ -156,17 +147,15 @@ class AdaTerm(BatchedOptimizer):
             beta1, beta2 = group["betas"]
             eps, k, beta_dof, lr = group["eps"], group["k_dof"], group["beta_dof"], group["lr"]
             state = self._flat_state(index)
-            layout, m, v, nu, steps = state.layout, state.m, state.v, state.nu, state.steps
+            layout, nu, steps = state.layout, state.nu, state.steps
             has_grad = None if all(g is not None for g in grads) else torch.tensor([g is not None for g in grads])
             mask = layout.slice_mask(active, has_grad)
-            grad = layout.flatten(grads, m.dtype)
+            layout.flatten(grads, out=state.grad)
 
             # Robust weight from each member's (and copy's) own Mahalanobis distance, per tensor.
-            work, (s_buf, t_buf) = state.work, state.scratch
-            for b in layout.blocks():
-                w_b = b.of(work)
-                torch.sub(b.of(grad), b.of(m), out=w_b).square_().div_(b.of(v))
-            dist = layout.slice_mean(work)
+            for b in state.blocks:
+                torch.sub(b.grad, b.m, out=b.work).square_().div_(b.v)
+            dist = state.slice_means()
             w, w_max = robust_weight(nu, dist)
             tau = w / w_max
             tau1_slice, tau2_slice = tau * (1.0 - beta1), tau * (1.0 - beta2)
@@ -177,24 +166,19 @@ class AdaTerm(BatchedOptimizer):
             if has_grad is not None:
                 stepped = stepped & has_grad.to(steps.device)[:, None]
             new_steps = steps + stepped.to(steps.dtype)
-            # 1 − βᵗ per tensor's (M,) step counts: a power over a longer vector takes another (vectorised) kernel
-            # whose last bit can differ, and these must be the numbers of the tensor-by-tensor computation
-            t = new_steps.clamp(min=1.0).to(m.dtype)
-            slot = (layout.slice_tensor, layout.slice_member)
-            bias1_slice = torch.stack([1.0 - beta1**row for row in t])[slot]
-            bias2_slice = torch.stack([1.0 - beta2**row for row in t])[slot]
+            bias1_slice, bias2_slice = state.bias_corrections(new_steps, (beta1, beta2), has_grad is None)
             per_slice = (tau1_slice, 1.0 - tau1_slice, tau2_slice, 1.0 - tau2_slice, dist, nu, bias1_slice, bias2_slice)
+            torch.stack(per_slice, out=state.factors)
 
-            for b in layout.blocks():  # the element-wise rest, block by block (in cache), in place
-                keep = None if mask is None else b.column(mask)
+            for b in state.blocks:  # the element-wise rest, block by block (in cache), in place
+                keep = None if mask is None else b.block.column(mask)
                 if keep is not None and not keep.any():
-                    b.of(work).zero_()
+                    b.work.zero_()
                     continue
                 if keep is not None and keep.all():
                     keep = None
-                g_b, m_b, v_b, out = b.of(grad), b.of(m), b.of(v), b.of(work)
-                s, tmp = s_buf[: b.hi - b.lo].view(b.rows, b.cols), t_buf[: b.hi - b.lo].view(b.rows, b.cols)
-                tau1, retain1, tau2, retain2, dist_b, nu_b, bias1, bias2 = (b.column(x) for x in per_slice)
+                g_b, m_b, v_b, out, s, tmp = b.grad, b.m, b.v, b.work, b.s, b.tmp
+                tau1, retain1, tau2, retain2, dist_b, nu_b, bias1, bias2 = state.columns(b)
                 old = None if keep is None else (m_b.clone(), v_b.clone())
                 torch.sub(g_b, m_b, out=s).square_()  # s = (g − m)²
                 delta = torch.mul(dist_b, v_b, out=tmp)
@@ -208,14 +192,37 @@ class AdaTerm(BatchedOptimizer):
                     v_b.copy_(torch.where(keep, v_b, old[1]))
                     out.masked_fill_(~keep, 0.0)
             nu.copy_(new_nu if mask is None else torch.where(mask, new_nu, nu))
-            steps.copy_(new_steps)
-            torch._foreach_sub_(list(params), layout.views(work))  # θ ← θ − lr · update (bumps their versions)
+            state.set_steps(new_steps, uniform_kept=has_grad is None)
+            torch._foreach_sub_(list(params), state.updates)  # θ ← θ − lr · update (bumps their versions)
         return loss
+
+
+class _BlockViews(NamedTuple):
+    """One block of the layout and its (rows, cols) views of the state's element vectors and scratch."""
+
+    block: Block
+    grad: torch.Tensor
+    m: torch.Tensor
+    v: torch.Tensor
+    work: torch.Tensor
+    s: torch.Tensor
+    tmp: torch.Tensor
+    columns: tuple[torch.Tensor, ...] | None
+    """The step's per-slice factors as this block's (rows, 1) columns (views into ``factors``); None for a block
+    that gathers them per element (:attr:`Block.slice_of`)."""
+
+
+FACTORS = 8
+"""Per-slice factors of the element-wise step: τ₁, 1 − τ₁, τ₂, 1 − τ₂, D, ν, 1 − β₁ᵗ, 1 − β₂ᵗ."""
 
 
 @dataclass
 class _FlatState:
-    """AdaTerm's state of one parameter group as flat vectors: m and v per element, ν per slice, t per (tensor, member)."""
+    """AdaTerm's state of one parameter group as flat vectors: m and v per element, ν per slice, t per (tensor, member).
+
+    Every buffer a step writes is made once, with its views per block and per tensor, so that a step issues only
+    its arithmetic: at small sizes (one member's nets) making views would cost as much as the arithmetic itself.
+    """
 
     layout: FlatLayout
     m: torch.Tensor
@@ -226,3 +233,81 @@ class _FlatState:
     """Scratch of one element vector: (g − m)²/v, then the scaled step."""
     scratch: torch.Tensor
     """Two block-sized scratch vectors: s = (g − m)², and Δs, then sqrt(v̂)."""
+    grad: torch.Tensor
+    """The step's gradients end to end."""
+    dist: torch.Tensor
+    """D per slice."""
+    factors: torch.Tensor
+    """(FACTORS, slices): the step's per-slice factors, which the blocks' columns view."""
+    blocks: list[_BlockViews] = field(default_factory=list)
+    means: list[tuple[torch.Tensor, torch.Tensor]] = field(default_factory=list)
+    """Per tensor: its part of ``work`` as (slices, elements) and its part of ``dist``."""
+    updates: list[torch.Tensor] = field(default_factory=list)
+    """Each tensor's part of ``work``, in its own shape."""
+    uniform: bool = False
+    """Whether every tensor's step counts equal the first tensor's (as of ``steps`` at version ``checked``)."""
+    checked: int = -1
+
+    @classmethod
+    def fresh(cls, layout: FlatLayout, params: list[torch.Tensor], eps: float, k: float) -> "_FlatState":
+        """m = 0, v = ε², ν = k + ε, t = 0, with every view a step uses."""
+        ref = params[0]
+        like = dict(dtype=ref.dtype, device=ref.device)
+        widest = max(b.hi - b.lo for b in layout.blocks())
+        state = cls(
+            layout, m=torch.zeros(layout.size, **like), v=torch.full((layout.size,), eps**2, **like),
+            nu=torch.full((layout.slices,), k + eps, **like),
+            steps=torch.zeros(len(params), ref.shape[0], dtype=torch.float32, device=ref.device),
+            work=torch.empty(layout.size, **like), scratch=torch.empty(2, widest, **like),
+            grad=torch.empty(layout.size, **like), dist=torch.empty(layout.slices, **like),
+            factors=torch.empty(FACTORS, layout.slices, **like),
+        )
+        for b in layout.blocks():
+            s, tmp = (row[: b.hi - b.lo].view(b.rows, b.cols) for row in state.scratch)
+            columns = None if b.slice_of is not None else tuple(b.column(row) for row in state.factors)
+            state.blocks.append(_BlockViews(b, b.of(state.grad), b.of(state.m), b.of(state.v), b.of(state.work), s,
+                                            tmp, columns))
+        spans = zip(layout.offsets, layout.offsets[1:], layout.slice_offsets, layout.slice_offsets[1:])
+        state.means = [(state.work[a:b].view(d - c, -1), state.dist[c:d]) for a, b, c, d in spans]
+        state.updates = layout.views(state.work)
+        return state
+
+    def slice_means(self) -> torch.Tensor:
+        """D: the mean of ``work`` over each slice (one mean per tensor, into its part of ``dist``)."""
+        for part, out in self.means:
+            torch.mean(part, dim=-1, out=out)
+        return self.dist
+
+    def columns(self, b: _BlockViews) -> tuple[torch.Tensor, ...]:
+        """The per-slice factors broadcasting over block ``b``."""
+        if b.columns is not None:
+            return b.columns
+        return self.factors[:, b.block.slice_of].view(FACTORS, 1, -1).unbind(0)  # one gather for all factors
+
+    def bias_corrections(self, new_steps: torch.Tensor, betas: tuple[float, float],
+                         uniform_kept: bool) -> tuple[torch.Tensor, torch.Tensor]:
+        """1 − βᵗ per slice for both betas, from the (tensors, M) step counts ``new_steps``.
+
+        A power over a longer vector takes another (vectorised) kernel whose last bit can differ, so these are
+        computed on (M,) rows, as tensor by tensor: one row for all when every tensor has the same counts (the
+        usual case, known without reading them back), else one per tensor.
+        """
+        t = new_steps.clamp(min=1.0).to(self.m.dtype)
+        if uniform_kept and self._uniform():
+            return tuple((1.0 - beta ** t[0])[self.layout.slice_member] for beta in betas)  # type: ignore[return-value]
+        slot = (self.layout.slice_tensor, self.layout.slice_member)
+        return tuple(torch.stack([1.0 - beta**row for row in t])[slot] for beta in betas)  # type: ignore[return-value]
+
+    def _uniform(self) -> bool:
+        """Whether every tensor's step counts equal the first's: checked again whenever ``steps`` was written
+        from outside (checkpoint code writes single members' slots, which bumps its version counter)."""
+        if self.checked != self.steps._version:
+            self.uniform = bool((self.steps == self.steps[:1]).all())
+            self.checked = self.steps._version
+        return self.uniform
+
+    def set_steps(self, new_steps: torch.Tensor, uniform_kept: bool) -> None:
+        """Store the step counts; ``uniform_kept``: every tensor stepped alike, so uniform counts stay uniform."""
+        keep = uniform_kept and self.checked == self.steps._version
+        self.steps.copy_(new_steps)
+        self.checked = self.steps._version if keep else -1

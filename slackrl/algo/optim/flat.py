@@ -92,11 +92,14 @@ class FlatLayout:
         """The blocks that cover the flat vector, in order (each at most ``CHUNK`` elements, or one in all)."""
         return self._blocks
 
-    def flatten(self, tensors: Sequence[torch.Tensor | None], dtype: torch.dtype | None = None) -> torch.Tensor:
-        """The tensors end to end in a new vector (zeros where a tensor is None)."""
+    def flatten(self, tensors: Sequence[torch.Tensor | None], dtype: torch.dtype | None = None,
+                out: torch.Tensor | None = None) -> torch.Tensor:
+        """The tensors end to end in a new vector, or written into ``out`` (zeros where a tensor is None)."""
         ref = next(t for t in tensors if t is not None)
         parts = [torch.zeros(n, dtype=ref.dtype, device=ref.device) if t is None else t.reshape(-1)
                  for t, n in zip(tensors, self.numels)]
+        if out is not None:
+            return torch.cat(parts, out=out)
         return torch.cat(parts).to(dtype or ref.dtype)
 
     def views(self, flat: torch.Tensor) -> list[torch.Tensor]:
@@ -107,11 +110,6 @@ class FlatLayout:
         """Each tensor's part of a per-slice vector, in its statistic shape ((M,) or (M, C))."""
         spans = zip(self.slice_offsets, self.slice_offsets[1:], self.stat_shapes)
         return [per_slice[a:b].view(shape) for a, b, shape in spans]
-
-    def slice_mean(self, flat: torch.Tensor) -> torch.Tensor:
-        """The mean of an element vector over each slice, shape (slices,)."""
-        parts = zip(self.offsets, self.offsets[1:], self.slice_counts)
-        return torch.cat([flat[a:b].view(c, -1).mean(dim=-1) for a, b, c in parts])
 
     def slice_mask(self, members: torch.Tensor | None, tensors: torch.Tensor | None = None) -> torch.Tensor | None:
         """Per slice: its member is in ``members`` (bool (M,)) and its tensor in ``tensors`` (bool per tensor).
