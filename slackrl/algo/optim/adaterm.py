@@ -11,6 +11,7 @@ slow Q2 (:func:`~slackrl.algo.optim.base.stat_axes`). ``step`` has shape (M,) an
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, field
 from typing import Callable, Iterable, NamedTuple
@@ -150,11 +151,11 @@ class AdaTerm(BatchedOptimizer):
             layout, nu, steps = state.layout, state.nu, state.steps
             has_grad = None if all(g is not None for g in grads) else torch.tensor([g is not None for g in grads])
             mask = layout.slice_mask(active, has_grad)
-            layout.flatten(grads, out=state.grad)
+            grad_blocks = state.grad_blocks(grads)
 
             # Robust weight from each member's (and copy's) own Mahalanobis distance, per tensor.
-            for b in state.blocks:
-                torch.sub(b.grad, b.m, out=b.work).square_().div_(b.v)
+            for b, g_b in zip(state.blocks, grad_blocks):
+                torch.sub(g_b, b.m, out=b.work).square_().div_(b.v)
             dist = state.slice_means()
             w, w_max = robust_weight(nu, dist)
             tau = w / w_max
@@ -170,14 +171,14 @@ class AdaTerm(BatchedOptimizer):
             per_slice = (tau1_slice, 1.0 - tau1_slice, tau2_slice, 1.0 - tau2_slice, dist, nu, bias1_slice, bias2_slice)
             torch.stack(per_slice, out=state.factors)
 
-            for b in state.blocks:  # the element-wise rest, block by block (in cache), in place
+            for b, g_b in zip(state.blocks, grad_blocks):  # the element-wise rest, block by block (in cache), in place
                 keep = None if mask is None else b.block.column(mask)
                 if keep is not None and not keep.any():
                     b.work.zero_()
                     continue
                 if keep is not None and keep.all():
                     keep = None
-                g_b, m_b, v_b, out, s, tmp = b.grad, b.m, b.v, b.work, b.s, b.tmp
+                m_b, v_b, out, s, tmp = b.m, b.v, b.work, b.s, b.tmp
                 tau1, retain1, tau2, retain2, dist_b, nu_b, bias1, bias2 = state.columns(b)
                 old = None if keep is None else (m_b.clone(), v_b.clone())
                 torch.sub(g_b, m_b, out=s).square_()  # s = (g − m)²
@@ -201,7 +202,10 @@ class _BlockViews(NamedTuple):
     """One block of the layout and its (rows, cols) views of the state's element vectors and scratch."""
 
     block: Block
-    grad: torch.Tensor
+    tensor: int
+    """The tensor the block lies in (its first, for a block that gathers over several)."""
+    start: int
+    """Where the block starts inside that tensor's elements."""
     m: torch.Tensor
     v: torch.Tensor
     work: torch.Tensor
@@ -233,8 +237,6 @@ class _FlatState:
     """Scratch of one element vector: (g − m)²/v, then the scaled step."""
     scratch: torch.Tensor
     """Two block-sized scratch vectors: s = (g − m)², and Δs, then sqrt(v̂)."""
-    grad: torch.Tensor
-    """The step's gradients end to end."""
     dist: torch.Tensor
     """D per slice."""
     factors: torch.Tensor
@@ -244,6 +246,8 @@ class _FlatState:
     """Per tensor: its part of ``work`` as (slices, elements) and its part of ``dist``."""
     updates: list[torch.Tensor] = field(default_factory=list)
     """Each tensor's part of ``work``, in its own shape."""
+    within_tensors: bool = True
+    """Whether every block lies within one tensor (the CPU's layout; the accelerators' one block spans them all)."""
     uniform: bool = False
     """Whether every tensor's step counts equal the first tensor's (as of ``steps`` at version ``checked``)."""
     checked: int = -1
@@ -259,18 +263,31 @@ class _FlatState:
             nu=torch.full((layout.slices,), k + eps, **like),
             steps=torch.zeros(len(params), ref.shape[0], dtype=torch.float32, device=ref.device),
             work=torch.empty(layout.size, **like), scratch=torch.empty(2, widest, **like),
-            grad=torch.empty(layout.size, **like), dist=torch.empty(layout.slices, **like),
+            dist=torch.empty(layout.slices, **like),
             factors=torch.empty(FACTORS, layout.slices, **like),
         )
         for b in layout.blocks():
             s, tmp = (row[: b.hi - b.lo].view(b.rows, b.cols) for row in state.scratch)
             columns = None if b.slice_of is not None else tuple(b.column(row) for row in state.factors)
-            state.blocks.append(_BlockViews(b, b.of(state.grad), b.of(state.m), b.of(state.v), b.of(state.work), s,
-                                            tmp, columns))
+            tensor = bisect.bisect_right(layout.offsets, b.lo) - 1
+            state.blocks.append(_BlockViews(b, tensor, b.lo - layout.offsets[tensor], b.of(state.m), b.of(state.v),
+                                            b.of(state.work), s, tmp, columns))
+        state.within_tensors = all(b.slice_of is None for b in layout.blocks())
         spans = zip(layout.offsets, layout.offsets[1:], layout.slice_offsets, layout.slice_offsets[1:])
         state.means = [(state.work[a:b].view(d - c, -1), state.dist[c:d]) for a, b, c, d in spans]
         state.updates = layout.views(state.work)
         return state
+
+    def grad_blocks(self, grads: list[torch.Tensor | None]) -> list[torch.Tensor]:
+        """Each block's part of the gradients, as (rows, cols): views into the tensors' own gradients where every
+        block lies within one tensor (no copy, no extra vector), else blocks of their concatenation."""
+        if not self.within_tensors:
+            flat = self.layout.flatten(grads, self.m.dtype)
+            return [b.block.of(flat) for b in self.blocks]
+        flats = [torch.zeros(n, dtype=self.m.dtype, device=self.m.device) if g is None else g.reshape(-1)
+                 for g, n in zip(grads, self.layout.numels)]
+        return [flats[b.tensor][b.start : b.start + b.block.hi - b.block.lo].view(b.block.rows, b.block.cols)
+                for b in self.blocks]
 
     def slice_means(self) -> torch.Tensor:
         """D: the mean of ``work`` over each slice (one mean per tensor, into its part of ``dist``)."""

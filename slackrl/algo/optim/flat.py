@@ -92,14 +92,11 @@ class FlatLayout:
         """The blocks that cover the flat vector, in order (each at most ``CHUNK`` elements, or one in all)."""
         return self._blocks
 
-    def flatten(self, tensors: Sequence[torch.Tensor | None], dtype: torch.dtype | None = None,
-                out: torch.Tensor | None = None) -> torch.Tensor:
-        """The tensors end to end in a new vector, or written into ``out`` (zeros where a tensor is None)."""
+    def flatten(self, tensors: Sequence[torch.Tensor | None], dtype: torch.dtype | None = None) -> torch.Tensor:
+        """The tensors end to end in a new vector (zeros where a tensor is None)."""
         ref = next(t for t in tensors if t is not None)
         parts = [torch.zeros(n, dtype=ref.dtype, device=ref.device) if t is None else t.reshape(-1)
                  for t, n in zip(tensors, self.numels)]
-        if out is not None:
-            return torch.cat(parts, out=out)
         return torch.cat(parts).to(dtype or ref.dtype)
 
     def views(self, flat: torch.Tensor) -> list[torch.Tensor]:
