@@ -41,7 +41,7 @@ from torch import nn
 
 from slackrl.algo.buffer import Batch
 from slackrl.algo.learner import Learner, UpdateStats, td_target
-from slackrl.algo.nets import BatchedMLP
+from slackrl.algo.nets import BatchedMLP, member_draws
 
 
 def expected_log_pi(log_probs: torch.Tensor) -> torch.Tensor:
@@ -127,10 +127,8 @@ class DiscreteLearner(Learner):
 
     def _uniform(self, gens: Sequence[torch.Generator], active: np.ndarray, batch: int) -> torch.Tensor:
         """u ~ U[0, 1) of shape (M, batch), member m's drawn from gens[m] only where active[m]."""
-        out = torch.zeros(self.members, batch, device=self.device)
-        for m in np.flatnonzero(active):
-            out[m] = torch.rand(batch, generator=gens[m], device=gens[m].device).to(self.device)
-        return out
+        return member_draws(gens, active, (batch,), lambda g: torch.rand(batch, generator=g, device=g.device),
+                            self.device)
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, explore: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -20,6 +20,8 @@ from typing import Sequence
 import numpy as np
 import torch
 
+from slackrl.algo.nets import member_draws
+
 
 @dataclass(frozen=True)
 class L2C2:
@@ -61,11 +63,10 @@ class L2C2:
     def draw(self, gens: Sequence[torch.Generator], active: np.ndarray, batch: int, obs_dim: int,
              device: torch.device) -> torch.Tensor:
         """u ~ U(−width, width) of shape (M, batch, obs_dim), member m's from gens[m] only where active[m]."""
-        u = torch.zeros(len(gens), batch, obs_dim, device=device)
-        for m in np.flatnonzero(active):
-            draw = torch.rand(batch, obs_dim, generator=gens[m], device=gens[m].device).to(device)
-            u[m] = (2.0 * draw - 1.0) * self.width
-        return u
+        def draw(gen: torch.Generator) -> torch.Tensor:
+            return (2.0 * torch.rand(batch, obs_dim, generator=gen, device=gen.device) - 1.0) * self.width
+
+        return member_draws(gens, active, (batch, obs_dim), draw, device)
 
     @staticmethod
     def neighbours(obs: torch.Tensor, next_obs: torch.Tensor, u: torch.Tensor) -> torch.Tensor:

@@ -15,7 +15,7 @@ from torch import nn
 from slackrl.config import TrainConfig
 from slackrl.algo.buffer import Batch
 from slackrl.algo.l2c2 import L2C2
-from slackrl.algo.nets import Actor, TwinCritic, member_generators, set_compute_dtype
+from slackrl.algo.nets import Actor, TwinCritic, member_draws, member_generators, set_compute_dtype
 from slackrl.algo.optim.base import BatchedOptimizer
 from slackrl.algo.optim.adam import BatchedAdam
 from slackrl.algo.precision import resolve_precision
@@ -155,12 +155,8 @@ class Learner:
 
     def _noise(self, gens: Sequence[torch.Generator], active: np.ndarray, batch: int) -> torch.Tensor:
         """ε ~ N(0, I) of shape (M, batch, |A|), member m's drawn from gens[m] only where active[m] (zero elsewhere)."""
-        if active.all():
-            return torch.stack([torch.randn(batch, self.act_dim, generator=g, device=g.device) for g in gens]).to(self.device)
-        noise = torch.zeros(self.members, batch, self.act_dim, device=self.device)
-        for m in np.flatnonzero(active):
-            noise[m] = torch.randn(batch, self.act_dim, generator=gens[m], device=gens[m].device).to(self.device)
-        return noise
+        shape = (batch, self.act_dim)
+        return member_draws(gens, active, shape, lambda g: torch.randn(shape, generator=g, device=g.device), self.device)
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, explore: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -9,7 +9,7 @@ depend on which group it trains in.
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 import torch
@@ -25,6 +25,18 @@ def member_generators(seeds: Sequence[int], stream: int) -> list[torch.Generator
         state = np.random.SeedSequence([int(seed), int(stream)]).generate_state(2, dtype=np.uint64)
         gens.append(torch.Generator().manual_seed(int(state[0] >> np.uint64(1))))
     return gens
+
+
+def member_draws(gens: Sequence[torch.Generator], active: np.ndarray, shape: tuple[int, ...],
+                 draw: Callable[[torch.Generator], torch.Tensor], device: torch.device) -> torch.Tensor:
+    """(M, *shape) on ``device``: ``draw(gens[m])`` (a tensor of ``shape``) for each member m where ``active[m]``,
+    zeros elsewhere, so no inactive member's stream moves. With every member active, one stack of the draws."""
+    if active.all():
+        return torch.stack([draw(g) for g in gens]).to(device)
+    out = torch.zeros(len(gens), *shape, device=device)
+    for m in np.flatnonzero(active):
+        out[m] = draw(gens[m]).to(device)
+    return out
 
 
 class _UseLowPrecisionCopy(torch.autograd.Function):
