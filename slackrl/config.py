@@ -24,6 +24,7 @@ Squash = Literal["tanh", "squareplus"]
 TargetUpdateKind = Literal["polyak", "tsoft", "at-soft", "cat-soft"]
 SlackSwitch = Literal["error", "delta"]
 Precision = Literal["auto", "fp32", "bf16"]
+PolicyDistance = Literal["hellinger", "kl"]
 PresetName = Literal["sb3", "paper"]
 
 
@@ -66,6 +67,9 @@ class TrainConfig:
     """Δ-loss switch: 'error' switches on |ln π + H* + Δ| > ε (text and Fig. 1); 'delta' on Δ(s) > ε (typeset eq. 12)."""
     optimizer: Optimizer = "adam"
     """'adam' or 'adaterm' (Ilboudo et al. 2022)."""
+    adaterm_beta_dof: float = 0.9
+    """AdaTerm's β_ν ∈ [0, 1]: the degrees of freedom ν move at rate ≤ 1 − β_ν per step (1: ν stays at k + ε);
+    0.9 is the reference implementation's default."""
     norm: Norm = "none"
     """Normalisation after each hidden linear layer: 'none', 'layernorm' or 'rmsnorm'."""
     squash: Squash = "tanh"
@@ -79,6 +83,9 @@ class TrainConfig:
     """Degrees of freedom ν of the t-soft update."""
     catsoft_consolidation: float = 1.0
     """λ of CAT-soft's consolidation θ ← θ − λ τ (1 − κ)(θ − θ̄), ≥ 0 (1: the gap closes at rate τ as under Polyak)."""
+    catsoft_beta_dof: float = 0.9
+    """AT-soft's and CAT-soft's β_ν ∈ [0, 1], the rate of their ν as AdaTerm's (1: ν fixed at its start k + ε);
+    AdaTerm's reference default 0.9."""
     catsoft_sigma2_init: float = 1e-2
     """AT-soft's and CAT-soft's starting scale σ² of the target–online deviations, > 0 (t-soft's start; see catsoft.py)."""
     l2c2: bool = False
@@ -92,6 +99,8 @@ class TrainConfig:
     """L2C2 policy weight at the neighbourhood's edge; > 0 and l2c2_sigma · l2c2_lambda_min < l2c2_lambda_max."""
     l2c2_critic_scale: float = 0.1
     """The critics' L2C2 weight relative to the policy's; ≥ 0."""
+    l2c2_policy_distance: PolicyDistance = "hellinger"
+    """L2C2's distance between π(·|s) and π(·|s̄): 'hellinger' (the squared Hellinger distance, [29] v1's) or 'kl'."""
     log_std_min: float = -20.0
     """Lower clamp of the actor's log σ."""
     log_std_max: float = 2.0
@@ -122,6 +131,8 @@ class TrainConfig:
             (self.tsoft_nu > 0, "tsoft_nu", "a positive number"),
             (0 <= self.catsoft_consolidation < math.inf, "catsoft_consolidation", "a number ≥ 0"),
             (0 < self.catsoft_sigma2_init < math.inf, "catsoft_sigma2_init", "a positive number"),
+            (0 <= self.adaterm_beta_dof <= 1, "adaterm_beta_dof", "a number in [0, 1]"),
+            (0 <= self.catsoft_beta_dof <= 1, "catsoft_beta_dof", "a number in [0, 1]"),
             (0 < self.l2c2_sigma < math.inf, "l2c2_sigma", "a positive number"),
             (0 < self.l2c2_lambda_min < math.inf, "l2c2_lambda_min", "a positive number"),
             (self.l2c2_lambda_max > self.l2c2_sigma * self.l2c2_lambda_min and math.isfinite(self.l2c2_lambda_max),

@@ -43,15 +43,34 @@ class Release(NamedTuple):
     """Test settings added since, likewise."""
     changed_when: Mapping[str, tuple] = {}
     """Field values under which that release trained the same config differently (such runs are not adopted)."""
+    acts_only_when: Mapping[str, tuple[str, tuple]] = {}
+    """An added field that acts only when another field has one of some values: ``{added: (other, values)}``;
+    elsewhere it may hold any value and the run still trains as before."""
+
+    def unchanged(self, train: dict[str, Any], test: dict[str, Any]) -> bool:
+        """Pop this release's additions from ``train`` and ``test``; whether each held a value that trains as
+        the release before did (or acts not at all in this config)."""
+        def same(key: str, value: Any) -> bool:
+            other, acting = self.acts_only_when.get(key, (None, ()))
+            return train.pop(key) == value or (other is not None and train.get(other) not in acting)
+
+        as_before = [same(k, v) for k, v in self.train_added.items()] + [test.pop(k) == v for k, v in self.test_added.items()]
+        return all(as_before)
 
 
 FIELDS_ADDED_AT_DEFAULTS: tuple[Release, ...] = (
+    Release({"adaterm_beta_dof": 0.9, "catsoft_beta_dof": 0.9, "l2c2_policy_distance": "kl"}, {},
+            changed_when={"optimizer": ("adaterm",), "target_update": ("at-soft", "cat-soft")},
+            acts_only_when={"l2c2_policy_distance": ("l2c2", (True,)), "adaterm_beta_dof": ("optimizer", ("adaterm",)),
+                            "catsoft_beta_dof": ("target_update", ("at-soft", "cat-soft"))}),
     Release({"target_entropy_fraction": 0.5, "catsoft_sigma2_init": 1e-2}, {},
             changed_when={"target_update": ("at-soft", "cat-soft")}),
     Release({"catsoft_consolidation": 1.0, "l2c2": False, "l2c2_sigma": 1.0, "l2c2_lambda_max": 1.0, "l2c2_lambda_min": 0.1,
              "l2c2_critic_scale": 0.1}, {"perturb_squash": "tanh"}),
 )
-"""Each earlier release of slackrl, newest first. Newest: discrete actions' target_entropy_fraction (Box runs, the only
+"""Each earlier release of slackrl, newest first. Newest: AdaTerm's and AT-/CAT-soft's ν rates (ν was kept in the
+parameters' dtype then, so in float32 it never moved: runs of those rules are not this release's) and L2C2's
+policy distance (the KL then; it acts only with l2c2 on). Before that: discrete actions' target_entropy_fraction (Box runs, the only
 ones before, never read it) and AT-soft's/CAT-soft's catsoft_sigma2_init, whose rule started σ² at the first
 deviation then (so those two target rules' runs of that release are not this release's). Before that: L2C2's fields,
 CAT-soft's consolidation (it only acts with target_update = 'cat-soft') and the tests' perturb_squash (tanh noise
@@ -116,9 +135,7 @@ class RunSpec:
             train, test = dict(forms[-1]["train"]), dict(forms[-1]["test"])
             if any(train.get(k) in values for k, values in release.changed_when.items()):
                 break  # that release trained this config another way
-            as_before = ([train.pop(k) == v for k, v in release.train_added.items()]
-                         + [test.pop(k) == v for k, v in release.test_added.items()])
-            if not all(as_before):
+            if not release.unchanged(train, test):
                 break  # a value no release before this one could have run
             forms.append({**resolved, "train": train, "test": test})  # as the release before stored it
         if resolved["train"]["precision"] == "auto":

@@ -397,11 +397,13 @@ def test_finished_runs_registered_before_target_entropy_fraction_are_not_trained
     writer = StoreWriter(conn)
     experiment = Experiment("e", ("Pendulum-v1",), ("sac",), (0, 1, 2), Budget("steps", 10))
     specs = experiment.runs()
+    nu_release = ("adaterm_beta_dof", "catsoft_beta_dof", "l2c2_policy_distance")
     last_release = specs[0].resolved()
-    del last_release["train"]["target_entropy_fraction"], last_release["train"]["catsoft_sigma2_init"]
+    for name in ("target_entropy_fraction", "catsoft_sigma2_init", *nu_release):
+        del last_release["train"][name]
     release_before = specs[1].resolved()
     for name in ("target_entropy_fraction", "catsoft_sigma2_init", "catsoft_consolidation", "l2c2", "l2c2_sigma", "l2c2_lambda_max",
-                 "l2c2_lambda_min", "l2c2_critic_scale"):
+                 "l2c2_lambda_min", "l2c2_critic_scale", *nu_release):
         del release_before["train"][name]
     del release_before["test"]["perturb_squash"]
     release_before["train"]["precision"] = "fp32"
@@ -415,5 +417,6 @@ def test_finished_runs_registered_before_target_entropy_fraction_are_not_trained
     other = Experiment("e", ("CartPole-v1",), ("sac",), (0,), Budget("steps", 10),
                        overrides={"target_entropy_fraction": 0.98}).runs()[0]
     without_fraction = other.resolved()
-    del without_fraction["train"]["target_entropy_fraction"], without_fraction["train"]["catsoft_sigma2_init"]
+    for name in ("target_entropy_fraction", "catsoft_sigma2_init", *nu_release):
+        del without_fraction["train"][name]
     assert config_hash(without_fraction) not in other.earlier_config_hashes  # a value no earlier release could have run

@@ -1,5 +1,6 @@
-"""L2C2: the neighbourhood and its weights by hand, the penalties by hand and against torch.distributions (Gaussian
-and categorical), member independence of the draws, a discrete update with L2C2 by hand, and learners (Box and
+"""L2C2: the neighbourhood and its weights by hand, the penalties by hand, the KLs against torch.distributions and
+the squared Hellinger distances against Monte-Carlo estimates and quadrature of the squashed densities (Gaussian and
+categorical), member independence of the draws, a discrete update with L2C2 by hand, and learners (Box and
 discrete) with L2C2 whose members equal lone runs."""
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import torch
 
 from slackrl.algo.discrete import DiscreteLearner
 from slackrl.algo.buffer import Batch
-from slackrl.algo.l2c2 import L2C2, categorical_kl, gaussian_kl
+from slackrl.algo.l2c2 import L2C2, categorical_hellinger2, categorical_kl, gaussian_hellinger2, gaussian_kl
 from slackrl.algo.nets import member_generators
 from slackrl.config import build_config
 from tests.test_members import _run_updates
@@ -61,9 +62,59 @@ def test_penalties_by_hand() -> None:
     torch.testing.assert_close(rule.critic_penalty(weight, q, q_bar), torch.tensor([0.2375]))
     mean, log_std = torch.zeros(1, 2, 1), torch.zeros(1, 2, 1)
     mean_bar, log_std_bar = torch.tensor([[[1.0], [0.0]]]), torch.tensor([[[0.0], [math.log(2.0)]]])
+    # Hellinger² (the default): 1 − e^{−1/8} = 0.117503 (means 0, 1; σ = 1), 1 − √(2·1·2/(1 + 4)) = 0.105573 (σ 1, 2)
+    expected = (0.117503097 + 0.5 * 0.105572809) / 2
+    assert rule.policy_distance == "hellinger"
+    assert rule.policy_penalty(weight, mean, log_std, mean_bar, log_std_bar).item() == pytest.approx(expected, rel=1e-6)
     # KLs: ½ (first sample), ln 2 + 1/8 − 1/2 (second); weighted mean (1 · ½ + 0.5 · KL₂)/2
     expected = (0.5 + 0.5 * (math.log(2.0) + 0.125 - 0.5)) / 2
-    assert rule.policy_penalty(weight, mean, log_std, mean_bar, log_std_bar).item() == pytest.approx(expected, rel=1e-6)
+    kl = L2C2(critic_scale=0.1, policy_distance="kl")
+    assert kl.policy_penalty(weight, mean, log_std, mean_bar, log_std_bar).item() == pytest.approx(expected, rel=1e-6)
+    with pytest.raises(ValueError, match="policy_distance"):
+        L2C2(policy_distance="hellinger2")  # type: ignore[arg-type]
+
+
+def test_gaussian_hellinger_by_hand_monte_carlo_and_after_squashing() -> None:
+    # N(0, 1) against N(1, 2²): BC = √(2·1·2/(1 + 4)) · exp(−1/(4 · 5)) = 0.894427 · 0.951229 = 0.850805, H² = 0.149195
+    one = gaussian_hellinger2(torch.zeros(1, 1), torch.zeros(1, 1), torch.ones(1, 1), torch.full((1, 1), math.log(2.0)))
+    assert one.item() == pytest.approx(0.1491945, abs=1e-6)
+    # Monte Carlo over three dimensions, in float64: H² = 1 − E_p[√(q(x)/p(x))]
+    gen = torch.Generator().manual_seed(3)
+    mp, mq = torch.tensor([0.3, -0.5, 1.0], dtype=torch.float64), torch.tensor([0.0, 0.2, 0.4], dtype=torch.float64)
+    lp, lq = torch.tensor([0.0, -0.7, 0.2], dtype=torch.float64), torch.tensor([0.3, -0.2, -0.1], dtype=torch.float64)
+    p, q = torch.distributions.Normal(mp, lp.exp()), torch.distributions.Normal(mq, lq.exp())
+    x = mp + lp.exp() * torch.randn(400_000, 3, generator=gen, dtype=torch.float64)
+    ratio = torch.exp(0.5 * (q.log_prob(x) - p.log_prob(x)).sum(-1))
+    estimate, se = 1.0 - ratio.mean().item(), ratio.std().item() / math.sqrt(ratio.numel())
+    exact = gaussian_hellinger2(mp, lp, mq, lq).item()
+    assert abs(exact - estimate) < 4 * se and 0.2 < exact < 0.8
+    # float32, the training dtype, agrees with float64; equal Gaussians are at distance 0
+    assert gaussian_hellinger2(mp.float(), lp.float(), mq.float(), lq.float()).item() == pytest.approx(exact, rel=1e-5)
+    assert torch.equal(gaussian_hellinger2(mp, lp, mp, lp), torch.zeros((), dtype=torch.float64))
+    # a bijective squash leaves it unchanged: quadrature of √(p_a q_a) over a = tanh(u), with p_a = N(atanh a)/(1 − a²)
+    a = torch.linspace(-1.0, 1.0, 2_000_001, dtype=torch.float64)[1:-1]
+    u, jacobian = torch.atanh(a), 1.0 - a.square()
+    pa = torch.distributions.Normal(0.0, 1.0).log_prob(u).exp() / jacobian
+    qa = torch.distributions.Normal(1.0, 2.0).log_prob(u).exp() / jacobian
+    squashed = 1.0 - torch.trapezoid(torch.sqrt(pa * qa), a).item()
+    assert squashed == pytest.approx(one.item(), abs=1e-4)
+
+
+def test_categorical_hellinger_by_hand_and_monte_carlo() -> None:
+    # (1/4, 3/4) against (1/2, 1/2): 1 − (√(1/8) + √(3/8)) = 0.034074
+    p, q = torch.log(torch.tensor([0.25, 0.75])), torch.log(torch.tensor([0.5, 0.5]))
+    assert categorical_hellinger2(p, q).item() == pytest.approx(0.034074, abs=1e-6)
+    assert categorical_hellinger2(p, p).item() == pytest.approx(0.0, abs=1e-7)
+    logits = torch.randn(4, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
+    lp, lq = torch.log_softmax(logits, -1), torch.log_softmax(logits.flip(-1), -1)
+    draws = torch.multinomial(lp.exp(), 400_000, replacement=True, generator=torch.Generator().manual_seed(4))
+    ratio = torch.exp(0.5 * (lq - lp))[draws]
+    estimate, se = 1.0 - ratio.mean().item(), ratio.std().item() / math.sqrt(ratio.numel())
+    assert abs(categorical_hellinger2(lp, lq).item() - estimate) < 4 * se
+    # the penalty: the weighted batch mean per member, (1 · 0.034074 + 0.5 · 0)/2
+    weight = torch.tensor([[1.0, 0.5]])
+    log_probs, log_probs_bar = torch.stack([p, q])[None], torch.stack([q, q])[None]
+    assert L2C2().categorical_policy_penalty(weight, log_probs, log_probs_bar).item() == pytest.approx(0.034074 / 2, abs=1e-6)
 
 
 def test_categorical_kl_and_penalty_by_hand_and_against_torch() -> None:
@@ -81,7 +132,8 @@ def test_categorical_kl_and_penalty_by_hand_and_against_torch() -> None:
     # the weighted batch mean per member: (1 · 0.130812 + 0.5 · 0)/2
     weight = torch.tensor([[1.0, 0.5]])
     log_probs, log_probs_bar = torch.stack([p, q])[None], torch.stack([q, q])[None]  # (M=1, B=2, |A|=2)
-    assert L2C2().categorical_policy_penalty(weight, log_probs, log_probs_bar).item() == pytest.approx(0.130812 / 2, abs=1e-6)
+    kl = L2C2(policy_distance="kl")
+    assert kl.categorical_policy_penalty(weight, log_probs, log_probs_bar).item() == pytest.approx(0.130812 / 2, abs=1e-6)
 
 
 class HalfwayL2C2(L2C2):
@@ -115,9 +167,9 @@ def test_a_discrete_update_with_l2c2_matches_hand_computation() -> None:
     # critics: y = 1; Q1(s, 1) = ln 3, Q2(s, 1) = 2 ln 3, both 0 at s̄: ½(1 − ln 3)² + ½(1 − 2 ln 3)² = 0.721536, plus
     # 0.1 · λ · (½ (ln 3)² + ½ (2 ln 3)²) = 0.054861
     assert out.critic_loss.item() == pytest.approx(0.721536 + 0.054861, abs=1e-5)
-    # actor: π(s) = (1/4, 3/4), min Q(s, ·) = (0, ln 3): Σ π (ln π − min Q) = −ln 4; plus λ · KL(π(s) ‖ π(s̄)) = λ · 0.130812
-    assert out.actor_loss.item() == pytest.approx(-math.log(4.0) + weight * 0.130812, abs=1e-5)
-    assert out.actor_loss.item() == pytest.approx(-1.362510, abs=1e-5)
+    # actor: π(s) = (1/4, 3/4), min Q(s, ·) = (0, ln 3): Σ π (ln π − min Q) = −ln 4; plus λ · H²(π(s), π(s̄)) = λ · 0.034074
+    assert out.actor_loss.item() == pytest.approx(-math.log(4.0) + weight * 0.034074, abs=1e-5)
+    assert out.actor_loss.item() == pytest.approx(-1.380099, abs=1e-5)
     assert out.log_pi.item() == pytest.approx(-0.562335, abs=1e-6)  # Σ π ln π at s, without s̄
 
 

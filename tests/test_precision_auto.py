@@ -116,6 +116,30 @@ def test_the_resolved_precision_is_stored_and_shown(tmp_path):
     assert f"auto → {run.precision}" in table.output
 
 
+NU_RELEASE = ("adaterm_beta_dof", "catsoft_beta_dof", "l2c2_policy_distance")
+"""The fields of the release that kept ν in float64 and gave L2C2 its Hellinger distance."""
+
+
+def test_runs_of_the_release_before_float64_nu_are_adopted_only_where_they_train_alike():
+    """That release kept ν in float32, where it did not move, and measured L2C2's policy change by the KL: its runs
+    with Adam and Polyak averaging (and L2C2 off, or on with the KL) are this release's; AdaTerm, AT-/CAT-soft and
+    L2C2 with the Hellinger distance are other runs."""
+    from slackrl.experiments import config_hash
+
+    def release_before(spec):
+        old = spec.resolved()
+        for name in NU_RELEASE:
+            del old["train"][name]
+        return config_hash(old)
+
+    base = Experiment("e", ("Pendulum-v1",), ("sac",), (0,), Budget("steps", 10)).runs()[0]
+    same = [{}, {"l2c2": True, "l2c2_policy_distance": "kl"}, {"adaterm_beta_dof": 0.5}, {"tsoft_nu": 2.0}]
+    other = [{"optimizer": "adaterm"}, {"target_update": "at-soft"}, {"target_update": "cat-soft"}, {"l2c2": True}]
+    for overrides, adopted in [(o, True) for o in same] + [(o, False) for o in other]:
+        spec = dataclasses.replace(base, config=build_config("sb3", overrides))
+        assert (release_before(spec) in spec.earlier_config_hashes) is adopted, overrides
+
+
 def test_a_run_registered_by_the_previous_release_is_found_again():
     """The stored config JSON of the release before the L2C2/CAT-soft fields (no perturb_squash, precision fp32,
     nor the later target_entropy_fraction): the same run under today's defaults adopts it when finished."""
@@ -124,7 +148,8 @@ def test_a_run_registered_by_the_previous_release_is_found_again():
     spec = Experiment("e", ("Pendulum-v1",), ("sac",), (0,), Budget("steps", 10)).runs()[0]
     old = spec.resolved()
     for name in ("catsoft_consolidation", "l2c2", "l2c2_sigma", "l2c2_lambda_max", "l2c2_lambda_min", "l2c2_critic_scale",
-                 "target_entropy_fraction", "catsoft_sigma2_init"):  # the last two came later still
+                 "target_entropy_fraction", "catsoft_sigma2_init",  # these two came later still, and then the ν rates
+                 *NU_RELEASE):
         del old["train"][name]
     del old["test"]["perturb_squash"]
     old["train"]["precision"] = "fp32"
@@ -148,7 +173,7 @@ def test_an_at_soft_run_of_the_release_before_catsoft_sigma2_init_is_not_adopted
 
     def previous_release_hash(spec):
         old = spec.resolved()
-        for name in ("target_entropy_fraction", "catsoft_sigma2_init"):
+        for name in ("target_entropy_fraction", "catsoft_sigma2_init", *NU_RELEASE):
             del old["train"][name]
         return config_hash(old)
 

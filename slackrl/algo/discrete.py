@@ -22,8 +22,8 @@ What the continuous learner has and this one shares or reads in its own way:
 - Target rules (``target_update``: polyak, tsoft, at-soft, cat-soft) act on the critics' parameters, never on
   actions: they apply unchanged, with their statistics per (member, critic) as for Q(s, a), since Q1(s, ·) and
   Q2(s, ·) are the two copies of one batched network.
-- L2C2 (``l2c2``) applies with the same neighbourhood s̄ and weights λ(u); its policy distance is the exact KL of
-  the categoricals π(·|s) and π(·|s̄), its critic distance ½ (Q_i(s, a) − Q_i(s̄, a))² at the stored action.
+- L2C2 (``l2c2``) applies with the same neighbourhood s̄ and weights λ(u); its policy distance (squared Hellinger or KL,
+  ``l2c2_policy_distance``) is computed exactly for the categoricals π(·|s) and π(·|s̄), its critic distance ½ (Q_i(s, a) − Q_i(s̄, a))² at the stored action.
 - ``log_std_min`` / ``log_std_max`` (the Gaussian's clamp) and the perturbed tests' ``perturb_squash`` and
   ``perturb_amplitude`` (Gaussian noise) do not exist for a categorical policy: set for a discrete task they are
   rejected with the field's name. ``squash`` still applies: it also picks the map that bounds Δ.

@@ -16,7 +16,7 @@ from slackrl.config import TrainConfig
 from slackrl.algo.buffer import Batch
 from slackrl.algo.l2c2 import L2C2
 from slackrl.algo.nets import Actor, TwinCritic, member_draws, member_generators, set_compute_dtype
-from slackrl.algo.optim.base import BatchedOptimizer
+from slackrl.algo.optim.base import BatchedOptimizer, member_medians
 from slackrl.algo.optim.adam import BatchedAdam
 from slackrl.algo.precision import resolve_precision
 from slackrl.algo.squash import make_squash
@@ -41,16 +41,16 @@ class UpdateStats(NamedTuple):
 
 
 
-def make_optimizer(kind: str, params, lr: float) -> BatchedOptimizer:
-    """The member-batched optimiser named by TrainConfig.optimizer."""
+def make_optimizer(config: TrainConfig, params) -> BatchedOptimizer:
+    """The member-batched optimiser named by TrainConfig.optimizer, at TrainConfig.lr."""
     params = list(params)
-    if kind == "adam":
-        return BatchedAdam(params, lr=lr)
-    if kind == "adaterm":
+    if config.optimizer == "adam":
+        return BatchedAdam(params, lr=config.lr)
+    if config.optimizer == "adaterm":
         from slackrl.algo.optim.adaterm import AdaTerm
 
-        return AdaTerm(params, lr=lr)
-    raise ValueError(f"unknown optimizer {kind!r}")
+        return AdaTerm(params, lr=config.lr, beta_dof=config.adaterm_beta_dof)
+    raise ValueError(f"unknown optimizer {config.optimizer!r}")
 
 
 def make_target_update(config: TrainConfig, online, target) -> TargetUpdate:
@@ -65,7 +65,8 @@ def make_target_update(config: TrainConfig, online, target) -> TargetUpdate:
         from slackrl.algo.targets.catsoft import ATSoftTarget
 
         consolidation = config.catsoft_consolidation if config.target_update == "cat-soft" else 0.0
-        return ATSoftTarget(online, target, config.tau, consolidation, sigma2_init=config.catsoft_sigma2_init)
+        return ATSoftTarget(online, target, config.tau, consolidation, sigma2_init=config.catsoft_sigma2_init,
+                            beta_dof=config.catsoft_beta_dof)
     raise ValueError(f"unknown target_update {config.target_update!r}")
 
 
@@ -123,14 +124,14 @@ class Learner:
             module.to(self.device)
             set_compute_dtype(module, torch.bfloat16 if self.precision == "bf16" else torch.float32)
 
-        self.actor_opt = make_optimizer(config.optimizer, self.actor.parameters(), config.lr)
-        self.critic_opt = make_optimizer(config.optimizer, self.critic.parameters(), config.lr)
-        self.temperature_opt = make_optimizer(config.optimizer, self.temperature.parameters(), config.lr)
+        self.actor_opt = make_optimizer(config, self.actor.parameters())
+        self.critic_opt = make_optimizer(config, self.critic.parameters())
+        self.temperature_opt = make_optimizer(config, self.temperature.parameters())
         self.target_update = make_target_update(
             config, list(self.critic.parameters()), list(self.critic_target.parameters())
         )
-        self.l2c2 = (L2C2(config.l2c2_sigma, config.l2c2_lambda_max, config.l2c2_lambda_min, config.l2c2_critic_scale)
-                     if config.l2c2 else None)
+        self.l2c2 = (L2C2(config.l2c2_sigma, config.l2c2_lambda_max, config.l2c2_lambda_min, config.l2c2_critic_scale,
+                          config.l2c2_policy_distance) if config.l2c2 else None)
         self.obs_dim = obs_dim
         gen_device = self.device if self.device.type != "mps" else torch.device("cpu")
         self.rollout_gens = self._device_gens(seeds, STREAM_ROLLOUT, gen_device)
@@ -252,6 +253,14 @@ class Learner:
     def alpha(self) -> np.ndarray:
         """Current α per member."""
         return self.temperature.alpha().cpu().numpy()
+
+    def degrees_of_freedom(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Per member, the median ν of the optimiser (over the actor's, critics' and temperature's tensors) and of
+        the target rule (over the critics' tensors); None where the run uses no ν (Adam; Polyak or t-soft)."""
+        dofs = [d for opt in (self.actor_opt, self.critic_opt, self.temperature_opt) for d in opt.dof_statistics()]
+        optimiser = member_medians(dofs) if dofs else None
+        target = getattr(self.target_update, "degrees_of_freedom", None)
+        return optimiser, (target() if target is not None else None)
 
     def member_actor_state(self, m: int) -> dict[str, torch.Tensor]:
         """Member m's actor weights as an M = 1 state dict (what eval needs to rebuild the policy)."""

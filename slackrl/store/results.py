@@ -89,18 +89,21 @@ def runs(db: str | Path | sqlite3.Connection, experiment: str | None = None, lat
 def episodes(db: str | Path | sqlite3.Connection, experiment: str | None = None, latest_only: bool = False,
              config_hash: str | None = None) -> pd.DataFrame:
     """run_id, experiment, task, method, seed, episode, env_step, episode_return, length, log_pi, action_norm,
-    alpha, delta, wall_time (seconds since the run started), the mean losses of the episode, and variant."""
+    alpha, delta, wall_time (seconds since the run started), the mean losses of the episode, variant, and
+    nu_optimizer / nu_target: the median degrees of freedom ν of AdaTerm over the member's tensors and of the
+    AT-/CAT-soft target rule over its critics' tensors at the episode's end (NaN where the run uses neither, and
+    for AdaTerm before its first step)."""
     where, params = _where(db, experiment, latest_only, config_hash)
     frame = _query(
         db,
         "SELECT e.run_id, r.experiment, r.task, r.method, r.seed, e.episode, e.env_step, e.episode_return, e.length,"
         " e.log_pi, e.action_norm, e.alpha, e.delta, e.wall_time, e.critic_loss, e.actor_loss, e.alpha_loss,"
-        f" e.delta_loss, r.variant FROM episodes e JOIN runs r ON r.run_id = e.run_id{where} ORDER BY e.run_id,"
+        f" e.delta_loss, r.variant, e.nu_optimizer, e.nu_target FROM episodes e JOIN runs r ON r.run_id = e.run_id{where} ORDER BY e.run_id,"
         " e.episode",
         params,
     )
     return frame.astype({c: float for c in ("log_pi", "action_norm", "alpha", "delta", "critic_loss", "actor_loss",
-                                             "alpha_loss", "delta_loss")})
+                                             "alpha_loss", "delta_loss", "nu_optimizer", "nu_target")})
 
 
 def tests(db: str | Path | sqlite3.Connection, experiment: str | None = None, latest_only: bool = False,

@@ -284,4 +284,17 @@ def add_test_conditions(conn: sqlite3.Connection) -> None:
 MIGRATIONS.append((9, "named test conditions as test kinds; per-episode test metrics and per-step test traces",
                    add_test_conditions))
 
+MIGRATIONS.append(
+    (
+        10,
+        "the degrees of freedom ν of AdaTerm and of the AT-/CAT-soft target rule per training episode; the mean ln π"
+        " of actions sampled from the policy in each test episode",
+        """
+        ALTER TABLE episodes ADD COLUMN nu_optimizer REAL;
+        ALTER TABLE episodes ADD COLUMN nu_target REAL;
+        ALTER TABLE test_episodes ADD COLUMN sampled_log_pi REAL
+        """,
+    )
+)
+
 LATEST_VERSION = MIGRATIONS[-1][0]

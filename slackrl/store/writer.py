@@ -27,7 +27,7 @@ from slackrl.store.db import atomic, now
 
 EPISODE_COLUMNS = (
     "episode", "env_step", "episode_return", "length", "log_pi", "action_norm", "alpha", "delta",
-    "critic_loss", "actor_loss", "alpha_loss", "delta_loss", "wall_time",
+    "critic_loss", "actor_loss", "alpha_loss", "delta_loss", "wall_time", "nu_optimizer", "nu_target",
 )
 
 

@@ -269,6 +269,12 @@ class GroupTrainer:
         self.nonfinite |= bad
 
     # ----------------------------------------------------------------- episode and member ends
+    def _degrees_of_freedom(self, j: int) -> dict[str, float]:
+        """Member j's median ν of the optimiser and of the target rule, for those of the two the run uses."""
+        optimiser, target = self.learner.degrees_of_freedom()
+        named = (("nu_optimizer", optimiser), ("nu_target", target))
+        return {name: float(values[j]) for name, values in named if values is not None}
+
     def _end_episode(self, j: int) -> None:
         if self._check_finite(j):
             return
@@ -284,6 +290,7 @@ class GroupTrainer:
             "log_pi": float(np.mean(p.ep_log_pi)) if p.ep_log_pi else float("nan"),
             "action_norm": p.ep_norm_sum / max(p.ep_length, 1),
             "alpha": float(self.learner.alpha()[j]),
+            **self._degrees_of_freedom(j),
             "wall_time": self._wall(j),
             **stats,
         }

@@ -66,6 +66,11 @@ class AdaTerm(BatchedOptimizer):
     ``tiny`` is float32's smallest normal number (as in the reference implementation). With
     ``beta_dof = 1`` the DoF stays at k + ε.
 
+    ν and the per-slice chain that moves it (D's weight w, w_max, the DoF rate) are kept in float64 whatever the
+    parameters' dtype, as the reference keeps ν in a Python float: from ν ≈ 1 a step changes ν by ~10⁻⁸–10⁻⁴, most
+    of which float32 (spacing 1.2·10⁻⁷ near 1) would round away, freezing ν at its start. The moments m, v and the
+    element-wise step stay in the parameters' dtype; the per-slice factors are cast to it.
+
     Argument names and defaults follow the authors' reference implementation (``lr=1e-3``,
     ``betas=(0.9, 0.9)``, ``eps=1e-5``, ``k_dof=1``, ``beta_dof=0.9``). Its optional extras (``weight_decay``,
     ``amsgrad``, ``ini_dof``, ``uncentered``, ``adabias_corr``, all off by default there) are not implemented;
@@ -157,7 +162,7 @@ class AdaTerm(BatchedOptimizer):
             for b, g_b in zip(state.blocks, grad_blocks):
                 torch.sub(g_b, b.m, out=b.work).square_().div_(b.v)
             dist = state.slice_means()
-            w, w_max = robust_weight(nu, dist)
+            w, w_max = robust_weight(nu, dist.to(nu.dtype))  # per slice, in ν's float64
             tau = w / w_max
             tau1_slice, tau2_slice = tau * (1.0 - beta1), tau * (1.0 - beta2)
             new_nu = dof_step(nu, w, w_max, k, eps, beta_dof)
@@ -169,7 +174,7 @@ class AdaTerm(BatchedOptimizer):
             new_steps = steps + stepped.to(steps.dtype)
             bias1_slice, bias2_slice = state.bias_corrections(new_steps, (beta1, beta2), has_grad is None)
             per_slice = (tau1_slice, 1.0 - tau1_slice, tau2_slice, 1.0 - tau2_slice, dist, nu, bias1_slice, bias2_slice)
-            torch.stack(per_slice, out=state.factors)
+            torch.stack([f.to(state.factors.dtype) for f in per_slice], out=state.factors)
 
             for b, g_b in zip(state.blocks, grad_blocks):  # the element-wise rest, block by block (in cache), in place
                 keep = None if mask is None else b.block.column(mask)
@@ -260,7 +265,7 @@ class _FlatState:
         widest = max(b.hi - b.lo for b in layout.blocks())
         state = cls(
             layout, m=torch.zeros(layout.size, **like), v=torch.full((layout.size,), eps**2, **like),
-            nu=torch.full((layout.slices,), k + eps, **like),
+            nu=torch.full((layout.slices,), k + eps, dtype=torch.float64, device=ref.device),
             steps=torch.zeros(len(params), ref.shape[0], dtype=torch.float32, device=ref.device),
             work=torch.empty(layout.size, **like), scratch=torch.empty(2, widest, **like),
             dist=torch.empty(layout.slices, **like),

@@ -13,6 +13,7 @@ from __future__ import annotations
 from collections import defaultdict
 from typing import Iterable
 
+import numpy as np
 import torch
 
 
@@ -47,6 +48,13 @@ def stat_view(v: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
     return v.view(tuple(v.shape) + (1,) * (like.dim() - v.dim()))
 
 
+def member_medians(stats: list[torch.Tensor]) -> np.ndarray:
+    """Per member, the median of every slice's value in ``stats`` (tensors of shape (M,) or (M, C)) → (M,)."""
+    members = stats[0].shape[0]
+    values = torch.cat([s.detach().reshape(members, -1) for s in stats], dim=1)
+    return np.median(values.to(torch.float64).cpu().numpy(), axis=1)
+
+
 class BatchedOptimizer:
     """The small part of ``torch.optim.Optimizer`` the learner uses: ``param_groups``, ``state``, ``zero_grad``,
     ``state_dict``. Not a subclass on purpose: constructing a ``torch.optim.Optimizer`` imports
@@ -67,6 +75,11 @@ class BatchedOptimizer:
                     p.grad = None
                 elif p.grad is not None:
                     p.grad.zero_()
+
+    def dof_statistics(self) -> list[torch.Tensor]:
+        """The degrees of freedom ν of each parameter tensor, (M,) or (M, C); empty for an optimiser without ν and
+        before its first step."""
+        return [self.state[p]["dof"] for p in self._params() if "dof" in self.state[p]]
 
     def _params(self) -> list[torch.Tensor]:
         return [p for group in self.param_groups for p in group["params"]]

@@ -16,11 +16,12 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
+import numpy as np
 import torch
 
 from slackrl.algo.optim.adaterm import dof_step, robust_weight
 from slackrl.algo.targets import load_statistics
-from slackrl.algo.optim.base import stat_mean, stat_shape
+from slackrl.algo.optim.base import member_medians, stat_mean, stat_shape
 
 
 class ATSoftTarget:
@@ -94,7 +95,7 @@ class ATSoftTarget:
         self.sigma2 = [torch.full_like(t, max(sigma2_init, eps**2)) for t in self.target]
         shapes = [stat_shape(t) for t in self.target]
         sizes = [math.prod(s) for s in shapes]
-        self._flat_dof = torch.full((sum(sizes),), k_dof + eps, dtype=ref.dtype, device=ref.device)
+        self._flat_dof = torch.full((sum(sizes),), k_dof + eps, dtype=torch.float64, device=ref.device)
         offsets = [0]
         for n in sizes:
             offsets.append(offsets[-1] + n)
@@ -115,10 +116,12 @@ class ATSoftTarget:
         on = None if active is None else torch.as_tensor(active, device=self._flat_dof.device)[self._member_of]
         dist = torch.cat([stat_mean(r).reshape(-1) for r in torch._foreach_div(sq, self.sigma2)])
         nu = self._flat_dof
-        w, w_max = robust_weight(nu, dist)
+        w, w_max = robust_weight(nu, dist.to(nu.dtype))  # per slice, in ν's float64
         kappa = w / w_max
-        rate = self.tau * kappa
         new_nu = dof_step(nu, w, w_max, self.k_dof, self.eps, self.beta_dof)
+        dtype = dist.dtype
+        kappa, nu_now = kappa.to(dtype), nu.to(dtype)
+        rate = self.tau * kappa
         if on is not None:
             rate = torch.where(on, rate, torch.zeros((), dtype=rate.dtype, device=rate.device))
             new_nu = torch.where(on, new_nu, nu)
@@ -126,7 +129,7 @@ class ATSoftTarget:
 
         # σ² ← σ² + τκ (s + max(ε², (s − D σ²)/ν) − σ²), with the previous D and ν
         spread = torch._foreach_addcmul(sq, self.sigma2, self._views(dist), value=-1.0)
-        torch._foreach_div_(spread, self._views(nu))
+        torch._foreach_div_(spread, self._views(nu_now))
         torch._foreach_clamp_min_(spread, self.eps**2)
         torch._foreach_add_(spread, sq)
         torch._foreach_sub_(spread, self.sigma2)
@@ -138,6 +141,10 @@ class ATSoftTarget:
                 pull = torch.where(on, pull, torch.zeros((), dtype=pull.dtype, device=pull.device))
             torch._foreach_addcmul_(self.online, diff, self._views(pull), value=-1.0)  # θ ← θ − λτ(1 − κ)Δ
         nu.copy_(new_nu)
+
+    def degrees_of_freedom(self) -> np.ndarray:
+        """Per member, the median ν over its critics' parameter tensors."""
+        return member_medians(self.dof)
 
     def state_dict(self) -> dict:
         """Copies of σ² (like each target tensor) and ν (statistic shape), member axis first."""
