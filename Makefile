@@ -32,11 +32,11 @@ test-fast: install ## the suite without the tests marked slow (under 2 minutes o
 	$(BIN)/python -m pytest -q -m "not slow"
 
 REPRO_DB := results/paper-tiny.db
-reproduce: install ## train, test and report 'paper-tiny' (about 90 min on 2 cores), then regenerate REPRODUCTION.md and docs/reproduction-*.png
+reproduce: install ## train, test and report 'paper-tiny' (about 90 min on 2 cores), then regenerate REPRODUCTION.md, docs/reproduction-*.png and the shipped data docs/reproduction/
 	$(BIN)/slackrl train --experiment paper-tiny --db $(REPRO_DB)
 	$(BIN)/slackrl eval --experiment paper-tiny --perturb --db $(REPRO_DB)
 	$(BIN)/slackrl report --experiment paper-tiny --db $(REPRO_DB)
-	$(BIN)/python -m slackrl.report.reproduction --db $(REPRO_DB) --experiment paper-tiny --out REPRODUCTION.md --docs docs
+	$(BIN)/slackrl reproduce --db $(REPRO_DB) --experiment paper-tiny --out REPRODUCTION.md --docs docs
 
 bench: install ## throughput benchmark against Stable-Baselines3, 3 rounds (~20 min on 2 cores, ~41 with --isa avx2; appends to BENCHMARKS.md); options in BENCH_ARGS, e.g. BENCH_ARGS="--isa avx2"
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[bench]"

@@ -388,6 +388,30 @@ def report(
 
 
 @command(cls=Command)
+def reproduce(
+    experiment: str = typer.Option("paper-tiny", "--experiment", "-e", help="Experiment to measure the paper's claims on."),
+    out: Path = typer.Option(Path("REPRODUCTION.md"), "--out", help="The page to write."),
+    docs: Path = typer.Option(Path("docs"), "--docs", help="Folder for the page's figures (docs/reproduction-*.png)."),
+    data_dir: Optional[Path] = typer.Option(None, "--data", help="Folder for the shipped data (runs, episodes, tests as CSV).", show_default="<docs>/reproduction"),
+    db: str = typer.Option("results/paper-tiny.db", "--db", help="Results database."),
+    config: Path = CONFIG_OPTION,
+    cores: Optional[int] = typer.Option(None, "--cores", min=1, help="Cores the experiment trained on.", show_default="this machine's"),
+) -> None:
+    """Write REPRODUCTION.md: the paper's claims measured on one experiment, judged on one scale, with its figures,
+    the data it was measured on and how long the full studies take."""
+
+    def body() -> None:
+        from slackrl.algo.temperature import delta_loss_curves
+        from slackrl.report.reproduction import write_reproduction
+
+        path = write_reproduction(db, experiment, out, docs, config_path(config), cores,
+                                  data_dir=data_dir, delta_loss_curves=delta_loss_curves())
+        console.print(f"wrote {path}", highlight=False)
+
+    guarded(body)
+
+
+@command(cls=Command)
 def export(
     experiment: Optional[str] = typer.Option(None, "--experiment", "-e", help="Experiment to export (default: the only one in the database)."),
     format_: ExportFormat = typer.Option(ExportFormat.csv, "--format", help="runs/episodes/tests tables as CSV or Parquet, or TensorBoard event files (one folder per run)."),

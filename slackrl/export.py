@@ -73,3 +73,21 @@ def export(db: str | Path | sqlite3.Connection, experiment: str, fmt: str, out_d
                 raise SlackrlError("Parquet export needs pyarrow: pip install 'slackrl[parquet]'") from None
         paths.append(path)
     return paths
+
+
+def read_tables(folder: str | Path) -> dict[str, pd.DataFrame]:
+    """The CSV tables an export wrote into ``folder``, as the read API returns them (each run's config a dict, ''
+    for the empty texts); SlackrlError naming a missing or unreadable file."""
+    frames = {}
+    for name in TABLES:
+        path = Path(folder) / f"{name}.csv"
+        try:
+            frames[name] = pd.read_csv(path, keep_default_na=True)
+        except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
+            raise SlackrlError(f"cannot read the exported table {path}: {exc}") from None
+    frames["runs"]["config"] = frames["runs"]["config"].map(json.loads)
+    for frame in frames.values():
+        for column in ("variant", "perturb_squash", "error"):
+            if column in frame:
+                frame[column] = frame[column].fillna("")
+    return frames

@@ -40,9 +40,10 @@ CONDITION_STREAM = 2
 method, the baseline included (for the variable-impedance task: the same trajectory)."""
 Act = Callable[[np.ndarray], np.ndarray]
 """A deterministic policy: flat observation → action in (−1, 1)^|A| (or a discrete action's index, as [index])."""
-TestRow = tuple[float, int, float, float, float | None]
+TestRow = tuple[float, int, float, float, float | None, float]
 """One test episode: return, length, mean action norm, mean ln π(a|s) of the executed actions (NaN for a policy that
-cannot score them) and, for discrete actions, the mean entropy of π(·|s) over the visited states (else None)."""
+cannot score them), for discrete actions the mean entropy of π(·|s) over the visited states (else None), and the mean
+ln π of an action sampled from π(·|s) at each visited state (NaN for a policy that cannot sample)."""
 
 
 def episode_seed(run_seed: int, episode: int, kind: str) -> int:
@@ -62,6 +63,9 @@ class EpisodeResult(NamedTuple):
     """Mean ln π(a|s) of the executed actions under the learned policy (NaN for a policy that cannot score them)."""
     entropy: float | None
     """Discrete actions: the mean entropy of π(·|s) over the visited states (else None)."""
+    sampled_log_pi: float
+    """Mean ln π(a|s) of an action a ~ π(·|s) sampled at each visited state (not executed): what training's episodic
+    ln π measures, at the test's states. NaN for a policy that cannot sample (an imported SB3 actor, a baseline)."""
     metrics: dict[str, float]
     """The task's episode metrics (NaN for one the task did not return)."""
     trace: dict[str, list[float]] | None = None
@@ -70,7 +74,7 @@ class EpisodeResult(NamedTuple):
     @property
     def row(self) -> TestRow:
         """What the store keeps per test episode besides the metrics."""
-        return self.episode_return, self.length, self.action_norm, self.log_pi, self.entropy
+        return self.episode_return, self.length, self.action_norm, self.log_pi, self.entropy, self.sampled_log_pi
 
 
 def _observation(obs: np.ndarray) -> torch.Tensor:
@@ -83,10 +87,20 @@ class PolicyUnderTest:
     def __init__(self, policy: Policy) -> None:
         self.actor = policy.actor
         self._mean = self._log_std = None
+        self._sampling = torch.Generator()
+
+    def start_episode(self, seed: int) -> None:
+        """Seed the draws of :meth:`sampled_log_prob` for the episode whose environment has ``seed``."""
+        self._sampling.manual_seed(int(seed))
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         self._mean, self._log_std = self.actor.distribution(_observation(obs))
         return self.actor.squash(self._mean).reshape(-1).numpy().astype(np.float64)
+
+    def sampled_log_prob(self) -> float:
+        """ln π(a|s) at the last state of an action a = squash(μ + σ ε), ε ~ N(0, I), drawn and not executed."""
+        noise = torch.randn(self._mean.shape, generator=self._sampling)
+        return float(self.actor.sample_from(self._mean, self._log_std, noise)[1])
 
     def log_prob(self, replaced_by: np.ndarray | None) -> float:
         """ln π(a|s) at the last state: of its own action (u = μ), or of the action that replaced it."""
@@ -116,6 +130,10 @@ class DiscretePolicyUnderTest:
         """H(π(·|s)) = −Σ_a π(a|s) ln π(a|s) at the last state."""
         return -float(expected_log_pi(self._log_probs))
 
+    def sampled_log_prob(self) -> float:
+        """E_{a ~ π(·|s)} ln π(a|s) = −H(π(·|s)) at the last state: the exact mean of a sampled action's ln π."""
+        return -self.entropy()
+
 
 def policy_act(policy: Policy) -> Act:
     """slackrl's policy as an Act: a = squash(μ(s)), or the index argmax_a π(a|s); with ``log_prob`` of the executed
@@ -142,20 +160,26 @@ def module_act(actor: Callable) -> Act:
 def run_episode(act: Act, env: PerturbAction | PerturbDiscreteAction, seed: int, low: np.ndarray,
                 high: np.ndarray, metrics: Sequence[str] = (), trace_signals: Sequence[str] = ()) -> EpisodeResult:
     """One test episode: return, length, mean ‖a‖₂/√|A| of the executed actions in (−1, 1) units, mean ln π(a|s)
-    of the executed actions — NaN for a policy that cannot score them (an imported SB3 actor, a baseline) — and the
-    mean entropy of π(·|s) over the visited states for a policy that gives it, else None; the ``metrics`` read from
+    of the executed actions — NaN for a policy that cannot score them (an imported SB3 actor, a baseline) —, the
+    mean entropy of π(·|s) over the visited states for a policy that gives it, else None, and the mean ln π of an
+    action sampled (not executed) at each visited state; the ``metrics`` read from
     ``info['metrics']`` at its last step, ``trace_signals`` from ``info['trace']`` at every step. ``low`` and
     ``high`` are empty for discrete actions."""
     obs, _ = env.reset(seed=seed)
     discrete = isinstance(env.action_space, gym.spaces.Discrete)
     act_dim = int(env.action_space.n) if discrete else len(low)
     log_prob, entropy = getattr(act, "log_prob", None), getattr(act, "entropy", None)
+    sampled_log_prob, start_episode = getattr(act, "sampled_log_prob", None), getattr(act, "start_episode", None)
+    if start_episode is not None:
+        start_episode(seed)
     total, length, norm_sum, log_pi_sum, entropy_sum, done, info = 0.0, 0, 0.0, 0.0, 0.0, False, {}
+    sampled_sum = 0.0
     trace: dict[str, list[float]] = {name: [] for name in trace_signals}
     while not done:
         action = act(obs)
         if entropy is not None:
             entropy_sum += entropy()
+        sampled_sum += sampled_log_prob() if sampled_log_prob else math.nan
         obs, reward, terminated, truncated, info = env.step(env_action(action, low, high, discrete))
         replaced_by = env.noise if env.perturbed else None
         log_pi_sum += log_prob(replaced_by) if log_prob else math.nan
@@ -167,7 +191,7 @@ def run_episode(act: Act, env: PerturbAction | PerturbDiscreteAction, seed: int,
         done = bool(terminated or truncated)
     steps, final = max(length, 1), info.get("metrics", {})
     return EpisodeResult(total, length, norm_sum / steps, log_pi_sum / steps,
-                         None if entropy is None else entropy_sum / steps,
+                         None if entropy is None else entropy_sum / steps, sampled_sum / steps,
                          {name: float(final.get(name, math.nan)) for name in metrics},
                          trace if trace_signals else None)
 

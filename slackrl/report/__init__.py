@@ -108,6 +108,13 @@ FIGURE_CAPTIONS = {
     "extra_delta": ("Extra: mean slack Δ over training",
                     "Episodic mean of Δ(s) for slack runs (SAC has none). Dashed: the upper bound Δ̄ = |A| ln 2 − H* "
                     "(ln |A| − H* for discrete actions)."),
+    "extra_nu_optimizer": ("Extra: AdaTerm's degrees of freedom ν over training",
+                           "The median over a run's parameter tensors (actor, critics, temperature) of AdaTerm's ν at "
+                           "each episode's end: median and interquartile range over seeds. ν starts at k + ε ≈ 1; it "
+                           "grows while gradients look like the past ones and falls at outliers (more robust)."),
+    "extra_nu_target": ("Extra: the target rule's degrees of freedom ν over training",
+                        "The median over a run's critic tensors of AT-/CAT-soft's ν at each episode's end: median and "
+                        "interquartile range over seeds. Large ν: the target update approaches Polyak averaging."),
     "fig_test_episode": ("Table I's test conditions: one test episode per method",
                          "Tracking error (dashed: the 0.05 m threshold of eq. 14) and impedance (k_p, k_d per axis: solid "
                          "x, dashed y, dotted z) over one test episode of each method, the same trajectory for each "
@@ -217,6 +224,9 @@ def build_report(db: str | Path | sqlite3.Connection, experiment: str | None = N
             emit("extra_delta", figures.delta_figure(data, x, smooth), smooth_note)
         else:
             result.missing.append("Δ figure not drawn: no slack run recorded Δ")
+        for column in ("nu_optimizer", "nu_target"):
+            if column in data.episodes and data.episodes[column].notna().any():
+                emit(f"extra_{column}", figures.dof_figure(data, column, x, smooth), smooth_note)
 
     agg = statistics.aggregate
     iqm_rows = agg[agg["statistic"] == "IQM (normalised)"]

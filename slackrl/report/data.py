@@ -145,7 +145,6 @@ def load(db: str | Path | sqlite3.Connection, experiment: str | None,
     exp_row = results.experiments(db).set_index("name").loc[name]
     all_runs = results.runs(db, name)
     chosen = choose(db, name, all_runs, selection or Selection(), exp_row["config"])
-    config = chosen.config
     runs = all_runs[all_runs["run_id"].isin(chosen.run_ids)].reset_index(drop=True)
     if runs.empty:
         if not all_runs.empty:
@@ -155,14 +154,25 @@ def load(db: str | Path | sqlite3.Connection, experiment: str | None,
                                " or --all-configs (`slackrl experiments` lists them)")
         raise SlackrlError(f"experiment '{name}' has no runs: run `slackrl train --experiment {name}` first")
     episodes = results.episodes(db, name)
-    episodes = episodes[episodes["run_id"].isin(chosen.run_ids)].reset_index(drop=True)
     tests = results.tests(db, name)
-    tests = tests[tests["run_id"].isin(chosen.run_ids)].reset_index(drop=True)
-    runs, episodes, tests = (with_variant_in_method(f) for f in (runs, episodes, tests))
+    data = assemble(name, str(exp_row["description"] or ""), chosen.config, runs,
+                    episodes[episodes["run_id"].isin(chosen.run_ids)], tests[tests["run_id"].isin(chosen.run_ids)],
+                    results.traces(db, name))
+    data.config_hash, data.config_label = chosen.config_hash, chosen.label
+    data.superseded, data.run_config = chosen.superseded, chosen.run_config
+    return data
+
+
+def assemble(name: str, description: str, config: dict[str, Any], runs: pd.DataFrame, episodes: pd.DataFrame,
+             tests: pd.DataFrame, traces: pd.DataFrame | None = None) -> ReportData:
+    """The report's data from the read API's frames of the chosen runs (from the store, or from an export of them:
+    :func:`slackrl.export.read_tables`); ``config`` is the experiment's definition. SlackrlError when there is nothing
+    to report."""
+    runs, episodes, tests = (with_variant_in_method(f.reset_index(drop=True)) for f in (runs, episodes, tests))
     if not tests.empty:  # the newest test set of each (run, kind)
         newest = tests.groupby(["run_id", "kind"])["test_set_id"].transform("max")
         tests = tests[tests["test_set_id"] == newest].reset_index(drop=True)
-    traces = results.traces(db, name)
+    traces = pd.DataFrame(columns=["test_set_id"]) if traces is None else traces
     traces = with_variant_in_method(traces[traces["test_set_id"].isin(set(tests["test_set_id"]))])
     if episodes.empty and tests.empty:
         counts = runs["status"].value_counts().to_dict()
@@ -175,9 +185,7 @@ def load(db: str | Path | sqlite3.Connection, experiment: str | None,
     planned = set() if config.get("variants") else set(config.get("methods", []))  # variants: labels come from runs
     methods = method_order((set(runs["method"]) - {BASELINE_METHOD}) | planned)
     meta = {t: _task_meta(t, runs[runs["task"] == t]) for t in tasks}
-    data = ReportData(name, str(exp_row["description"] or ""), config, runs, episodes, tests, tasks, methods, meta,
-                      config_hash=chosen.config_hash, config_label=chosen.label, superseded=chosen.superseded,
-                      run_config=chosen.run_config, traces=traces)
+    data = ReportData(name, description, config, runs, episodes, tests, tasks, methods, meta, traces=traces)
     data.missing = missing_notes(data)
     return data
 

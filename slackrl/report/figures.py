@@ -267,6 +267,15 @@ def delta_figure(data: rdata.ReportData, x: str = "episodes", smooth: int = 1) -
                         line_label=rf"$\bar{{\Delta}}$ = {top} − H*", empty_text="no Δ (no slack runs)")
 
 
+DOF_LABELS = {"nu_optimizer": "AdaTerm's ν (median over tensors)", "nu_target": "Target rule's ν (median over critics)"}
+
+
+def dof_figure(data: rdata.ReportData, column: str, x: str = "episodes", smooth: int = 1) -> Figure:
+    """Extra: a run's degrees of freedom ν over training, of AdaTerm (``nu_optimizer``) or of the AT-/CAT-soft target
+    rule (``nu_target``)."""
+    return curve_figure(data, column, DOF_LABELS[column], x=x, smooth=smooth, empty_text="no ν recorded")
+
+
 def score_figure(data: rdata.ReportData, scores: Mapping[str, Mapping[str, np.ndarray]], ylabel: str,
                  normalise: bool = False, kind: str = "box",
                  title: Callable[[rdata.TaskMeta], str] | None = None,

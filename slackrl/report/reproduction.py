@@ -1,243 +1,148 @@
-"""REPRODUCTION.md: the slack paper's claims (a)–(f), each measured on one experiment of the database (by default
-``paper-tiny``) with the report's statistics, whether it holds at that budget, the report's figures, and how long
-the full studies would take from the measured throughput.
+"""REPRODUCTION.md: the slack paper's claims measured on one experiment of the database (by default ``paper-tiny``)
+and judged on one scale (:mod:`slackrl.report.claims`), the report's figures, the data it was measured on, and how
+long the full studies would take from the measured throughput.
 
-Run ``python -m slackrl.report.reproduction --db results/paper-tiny.db`` (``make reproduce`` trains, tests and
-then runs it). The page is generated: edit this module, not the page.
+``slackrl reproduce --db results/paper-tiny.db`` writes it (``make reproduce`` trains and tests first). The data the
+claims come from ships beside the page (``docs/reproduction/``: the exported runs, episodes and tests and the
+experiment's definition), so that anyone can recompute the claims table from it: :func:`claims_from_shipped_data`.
+The page is generated: edit this module, not the page.
 """
 
 from __future__ import annotations
 
-import argparse
 import datetime as dt
+import json
 import math
 import os
 import shutil
-import sqlite3
-import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 import pandas as pd
-import scipy.stats
 
 from slackrl import __version__
-from slackrl.errors import SlackrlError
 from slackrl.experiments import Experiment, load_experiments
+from slackrl.export import export_tables, read_tables
 from slackrl.report import build_report, statistic_frames
 from slackrl.report import data as rdata
 from slackrl.report import stats, tables
+from slackrl.report.claims import SCALE, Claim, Verdict, measure_claims
 from slackrl.report.style import method_label
+from slackrl.store import results
 
-ALPHA = 0.05
-"""Significance level of every per-task test below (two-sided)."""
-HOLDS, DIRECTION_ONLY, FAILS, MISSING = "holds", "direction only", "does not hold", "not shown"
-VERDICT_TEXT = {
-    HOLDS: "**holds**",
-    DIRECTION_ONLY: "**not shown at this budget**: the direction is the paper's on every task, not significant",
-    FAILS: "**does not hold** at this budget",
-    MISSING: "**not shown**: no data for it yet",
-}
-REPORT_FIGURES = ("fig2_returns", "fig3_log_pi", "fig4_test_returns", "fig5_action_norm", "fig6_perturbed_returns")
+REPORT_FIGURES = ("fig1_delta_loss", "fig2_returns", "fig3_log_pi", "fig4_test_returns", "fig5_action_norm",
+                  "fig6_perturbed_returns", "extra_nu_optimizer", "extra_nu_target")
 CLUSTER_CORES = (32, 128, 512)
 MAX_EPISODE_STEPS = 1000
 """The time limit of the paper's tasks (MuJoCo -v4 and PyBullet *BulletEnv-v0): an episode budget's step bound."""
+PAPER_EPISODES = 2000
+"""Training episodes per run in the paper."""
+EXPERIMENT_FILE = "experiment.json"
+"""Beside the exported tables: the experiment's name, description and definition."""
+CLAIMS_BEGIN = "<!-- claims: recomputed from docs/reproduction/ by the test suite -->"
+CLAIMS_END = "<!-- /claims -->"
+
+VERDICT_TEXT = {
+    Verdict.HOLDS: "**holds**",
+    Verdict.DIRECTION_ONLY: "**direction only**",
+    Verdict.NO_SIGN: "**no sign**",
+    Verdict.CONTRADICTED: "**contradicted**",
+    Verdict.NOT_SCORED: "**not scored**",
+    Verdict.NO_DATA: "**no data**",
+}
+SCALE_TEXT = (
+    "Every claim is judged on one scale, per task and then overall: **holds** (the paper's direction, significant at "
+    "p < 0.05), **direction only** (the paper's direction, not significant), **no sign** (the other direction, not "
+    "significant), **contradicted** (the other direction, significant). A claim's overall verdict is its weakest "
+    "task's: the paper states each for every task. A task whose data cannot carry a claim is **not scored**, with "
+    "the reason. With 3 seeds per method only large effects can be significant: *direction only* and *no sign* are "
+    "weak evidence either way."
+)
+CORRECTIONS = (
+    "- **SAC's ln π.** The paper writes that SAC's ln π is \"stuck to −|A|\". With its H* = −|A| the constraint "
+    "E[−ln π] ≥ H* binds at ln π = −H* = +|A|, and α stops moving where the batch mean of ln π equals −H*; that is "
+    "what (a) tests and what Fig. 3's dashed line marks. The same sentence says the equality constraint is satisfied, "
+    "so −|A| is a sign slip.",
+    "- **Eq. (12)'s switch.** The typeset condition reads Δ(s) > ε, while the text and Fig. 1 (an equilibrium at "
+    "e = −ε) switch on the constraint error |e| = |ln π + H* + Δ| > ε. slackrl follows the text (`slack_switch = "
+    "\"error\"`); the literal reading is the option `\"delta\"` (the `ablation` experiment compares them).",
+)
 
 
-@dataclass
-class TaskRow:
-    """One task's numbers for one claim: a short text, whether the paper's direction holds there, a p-value."""
-
-    task: str
-    text: str
-    direction: bool | None
-    p: float = math.nan
-
-
-@dataclass
-class Claim:
-    """One of the paper's claims, measured."""
-
-    key: str
-    claim: str
-    rows: list[TaskRow] = field(default_factory=list)
-    verdict: str = MISSING
-    note: str = ""
-
-    def measured(self) -> str:
-        return "; ".join(f"{r.task}: {r.text}" for r in self.rows) or "—"
+# ------------------------------------------------------------------ the claims section
+def claims_section(data: rdata.ReportData) -> list[str]:
+    """The claims table and how each row is measured: a pure function of ``data`` (no bootstrap, no clock)."""
+    claims = measure_claims(data)
+    lines = [CLAIMS_BEGIN, "", SCALE_TEXT, "", "| | the paper's claim | measured here, per task | overall |",
+             "|---|---|---|---|"]
+    for c in claims:
+        cells = (c.claim, c.measured(), VERDICT_TEXT[c.verdict])
+        lines.append(f"| ({c.key}) | " + " | ".join(cell.replace("|", "\\|") for cell in cells) + " |")
+    lines += ["", "How each row is measured (p-values two-sided unless stated):", ""]
+    lines += [f"- ({c.key}) {c.note}" for c in claims]
+    lines += ["", _tally(claims), "", CLAIMS_END]
+    return lines
 
 
-# ------------------------------------------------------------------ per-run values
-def _by_method(frame: pd.DataFrame, task: str) -> dict[str, np.ndarray]:
-    t = frame[frame["task"] == task]
-    return {m: stats.finite(t.loc[t["method"] == m, "score"]) for m in ("sac", "slack")}
+def _tally(claims: Sequence[Claim]) -> str:
+    counts = {v: sum(c.verdict is v for c in claims) for v in (*SCALE, Verdict.NOT_SCORED, Verdict.NO_DATA)}
+    return "Overall: " + ", ".join(f"{n} {v.value}" for v, n in counts.items() if n) + f" of {len(claims)} claims."
 
 
-def _fmt(x: float, digits: int = 3) -> str:
-    return tables.fmt(float(x), digits)
+def shipped_data(folder: str | Path) -> rdata.ReportData:
+    """The report's data rebuilt from what :func:`ship_data` wrote into ``folder``."""
+    folder = Path(folder)
+    experiment = json.loads((folder / EXPERIMENT_FILE).read_text(encoding="utf-8"))
+    frames = read_tables(folder)
+    return rdata.assemble(experiment["name"], experiment["description"], experiment["config"], frames["runs"],
+                          frames["episodes"], frames["tests"])
 
 
-def _p_text(p: float, test: str = "Welch p") -> str:
-    return f"{test} {_fmt(p, 2)}" if math.isfinite(p) else f"{test} —"
+def claims_from_shipped_data(folder: str | Path) -> list[str]:
+    """The claims section recomputed from the shipped tables alone."""
+    return claims_section(shipped_data(folder))
 
 
-def _verdict(rows: Sequence[TaskRow], needs_significance: bool = True) -> str:
-    """holds: the paper's direction on every task (and p < ALPHA on every task when ``needs_significance``)."""
-    rows = [r for r in rows if r.direction is not None]
-    if not rows:
-        return MISSING
-    if not all(r.direction for r in rows):
-        return FAILS
-    if needs_significance and not all(math.isfinite(r.p) and r.p < ALPHA for r in rows):
-        return DIRECTION_ONLY
-    return HOLDS
+def ship_data(db: str | Path, data: rdata.ReportData, folder: str | Path) -> list[Path]:
+    """Export the runs, episodes and tests the page is measured on (no checkpoints, no policies) as CSV, with the
+    experiment's definition, into ``folder``; return the files written."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    frames = export_tables(db, data.experiment)
+    ids = set(data.runs["run_id"])
+    written = []
+    for name, frame in frames.items():
+        frame = frame[frame["run_id"].isin(ids)]
+        if name == "runs":
+            frame = frame.drop(columns=["checkpoint_path", "checkpoint_episode", "policy_path"])
+        path = folder / f"{name}.csv"
+        frame.to_csv(path, index=False)
+        written.append(path)
+    path = folder / EXPERIMENT_FILE
+    path.write_text(json.dumps({"name": data.experiment, "description": data.description, "config": data.config},
+                               indent=1, sort_keys=True) + "\n", encoding="utf-8")
+    return [*written, path]
 
 
-def _comparison_row(task: str, label: str, scores: dict[str, np.ndarray], lower_is_claimed: bool,
-                    digits: int = 3) -> TaskRow:
-    """slack vs sac medians of per-run scores, Welch's p, the direction the paper claims."""
-    x, y = scores["slack"], scores["sac"]
-    if x.size == 0 or y.size == 0:
-        return TaskRow(label, "no runs of both methods", None)
-    t, p = stats.welch_t_test(x, y)
-    slack_med, sac_med = float(np.median(x)), float(np.median(y))
-    direction = slack_med < sac_med if lower_is_claimed else slack_med > sac_med
-    return TaskRow(label, f"slack {_fmt(slack_med, digits)} vs SAC {_fmt(sac_med, digits)} "
-                          f"(n = {x.size}/{y.size}, {_p_text(p)})", direction, p)
-
-
-# ------------------------------------------------------------------ the claims
-def claim_a(data: rdata.ReportData) -> Claim:
-    """SAC's mean ln π sticks near −H* = |A|: its final ln π within ±2ε = ±0.1 |A| of the line on every task."""
-    claim = Claim("a", "SAC's mean ln π sticks near −H* = |A|")
-    final = rdata.final_episode_values(data, "log_pi", 0.1)
+# ------------------------------------------------------------------ budget and learning stage
+def budget_fraction(data: rdata.ReportData) -> str:
+    """Env steps per run against the paper's 2000 episodes of the task's length, and where in learning the runs are
+    (their final training returns)."""
+    parts = []
+    final = rdata.final_train_returns(data)
     for task in data.tasks:
-        meta = data.meta[task]
-        sac = _by_method(final, task)["sac"]
-        if sac.size == 0 or not meta.log_pi_lines:
-            claim.rows.append(TaskRow(meta.label, "no finished SAC run (or |A| unknown)", None))
-            continue
-        line = meta.log_pi_lines[0]
-        tolerance = 0.1 * (meta.act_dim or abs(line))
-        median = float(np.median(sac))
-        claim.rows.append(TaskRow(meta.label, f"{_fmt(median)} (−H* = {_fmt(line)}, ±{_fmt(tolerance, 2)}; "
-                                              f"range {_fmt(sac.min())}…{_fmt(sac.max())}, n = {sac.size})",
-                                  abs(median - line) <= tolerance))
-    claim.verdict = _verdict(claim.rows, needs_significance=False)
-    claim.note = ("Final ln π: a run's mean episodic ln π of the sampled actions over its last 10 % of episodes, "
-                  "median over seeds; 'near' is within 2ε = 0.1 |A| of ln π = −H*.")
-    return claim
-
-
-def claim_b(data: rdata.ReportData) -> Claim:
-    """Slack's ln π is clearly lower (final value) and fluctuates more (sd over the second half of training)."""
-    claim = Claim("b", "the slack method's mean ln π is clearly lower than SAC's and fluctuates more")
-    final = rdata.final_episode_values(data, "log_pi", 0.1)
-    spread = rdata.final_episode_values(data, "log_pi", 0.5, statistic="sd")
-    for task in data.tasks:
-        label = data.meta[task].label
-        lower = _comparison_row(task, label, _by_method(final, task), lower_is_claimed=True)
-        more = _comparison_row(task, label, _by_method(spread, task), lower_is_claimed=False)
-        if lower.direction is None or more.direction is None:
-            claim.rows.append(TaskRow(label, "no runs of both methods", None))
-            continue
-        p = max(lower.p, more.p) if math.isfinite(lower.p) and math.isfinite(more.p) else math.nan
-        claim.rows.append(TaskRow(label, f"final ln π {lower.text}; its sd {more.text}",
-                                  lower.direction and more.direction, p))
-    claim.verdict = _verdict(claim.rows)
-    claim.note = ("ln π as in (a); fluctuation: a run's sd of its episodic ln π over the second half of its episodes. "
-                  "'Holds' needs both lower and more fluctuating on every task, each with Welch p < 0.05.")
-    return claim
-
-
-def _test_metric_claim(data: rdata.ReportData, key: str, text: str, scores: pd.DataFrame, lower_is_claimed: bool,
-                       note: str, skip: Sequence[str] = ()) -> Claim:
-    claim = Claim(key, text)
-    for task in data.tasks:
-        label = data.meta[task].label
-        if label in skip or task in skip:
-            continue
-        claim.rows.append(_comparison_row(task, label, _by_method(scores, task), lower_is_claimed))
-    claim.verdict = _verdict(claim.rows)
-    claim.note = note
-    return claim
-
-
-def claim_c(data: rdata.ReportData) -> Claim:
-    return _test_metric_claim(
-        data, "c", "the slack method's test action norm is smaller on every task",
-        rdata.run_test_scores(data.tests, "deterministic", "action_norm"), lower_is_claimed=True,
-        note="A run's score: the median over its deterministic test episodes of the mean ‖a‖₂/√|A|.")
-
-
-def claim_d(data: rdata.ReportData) -> Claim:
-    """Deterministic tests: better or comparable except HalfCheetahM, i.e. nowhere significantly worse."""
-    claim = Claim("d", "deterministic test returns: the slack method better or comparable, except on HalfCheetahM")
-    scores = rdata.run_test_scores(data.tests, "deterministic")
-    for task in data.tasks:
-        label = data.meta[task].label
-        if label == "HalfCheetahM":
-            continue
-        row = _comparison_row(task, label, _by_method(scores, task), lower_is_claimed=False)
-        if row.direction is not None:
-            worse = not row.direction and math.isfinite(row.p) and row.p < ALPHA
-            row.direction = not worse
-            row.text += " — " + ("better" if row.p < ALPHA and not worse else "significantly worse" if worse
-                                 else "comparable (no significant difference)")
-        claim.rows.append(row)
-    claim.verdict = _verdict(claim.rows, needs_significance=False)
-    n = min((int(v.size) for t in data.tasks for v in _by_method(scores, t).values() if v.size), default=0)
-    claim.note = ("A run's score: the median return of its deterministic test episodes. 'Comparable' means no "
-                  f"significant difference (Welch p ≥ 0.05), which with {n} seeds per method is weak evidence: "
-                  "only large differences could be detected. HalfCheetahM, the paper's exception, is left out.")
-    return claim
-
-
-def claim_e(data: rdata.ReportData, statistics: tables.Statistics) -> Claim:
-    claim = _test_metric_claim(
-        data, "e", "perturbed tests: the slack method degrades less than SAC",
-        rdata.perturbation_drops(data.tests), lower_is_claimed=False,
-        note="A run's drop: its perturbed test score minus its deterministic one (medians of the test episodes' "
-             "returns; below 0: the perturbation costs return); less negative is less degradation.")
-    agg = statistics.aggregate
-    poi = agg[(agg["metric"] == "perturbation_drop") & (agg["statistic"] == "P(X > Y)")]
-    if not poi.empty:
-        row = poi.iloc[0]
-        claim.note += (f" Aggregate over {int(row.n_tasks)} tasks: P(slack's drop > SAC's) = "
-                       f"{stats.Interval(row.point, row.low, row.high).format()} (95 % stratified-bootstrap CI).")
-    return claim
-
-
-def claim_f(data: rdata.ReportData) -> Claim:
-    """Smaller variance across seeds of the deterministic test return (one-sided F test of the variances)."""
-    claim = Claim("f", "smaller variance of the test return across seeds for the slack method")
-    scores = rdata.run_test_scores(data.tests, "deterministic")
-    for task in data.tasks:
-        label = data.meta[task].label
-        x, y = (_by_method(scores, task)[m] for m in ("slack", "sac"))
-        if x.size < 2 or y.size < 2:
-            claim.rows.append(TaskRow(label, "fewer than 2 tested seeds of a method", None))
-            continue
-        sd_x, sd_y = float(x.std(ddof=1)), float(y.std(ddof=1))
-        p = math.nan
-        if sd_x > 0:
-            p = float(scipy.stats.f.sf(sd_y**2 / sd_x**2, y.size - 1, x.size - 1))
-        elif sd_y > 0:
-            p = 0.0
-        claim.rows.append(TaskRow(label, f"sd slack {_fmt(sd_x)} vs SAC {_fmt(sd_y)} (n = {x.size}/{y.size}, "
-                                         f"{_p_text(p, 'F-test p')})", sd_x < sd_y, p))
-    claim.verdict = _verdict(claim.rows)
-    claim.note = ("sd over seeds of the runs' deterministic test scores; p: one-sided F test that SAC's variance is "
-                  "larger. With 3 seeds per method the variance ratio must exceed 19 to reach p < 0.05.")
-    return claim
-
-
-def measure_claims(data: rdata.ReportData, statistics: tables.Statistics) -> list[Claim]:
-    """Claims (a)–(f) on ``data``."""
-    return [claim_a(data), claim_b(data), claim_c(data), claim_d(data), claim_e(data, statistics), claim_f(data)]
+        task_runs = data.runs[data.runs["task"] == task]
+        budgets = {(c["budget"]["unit"], int(c["budget"]["amount"])) for c in task_runs["config"]}
+        steps = [amount if unit == "steps" else amount * MAX_EPISODE_STEPS for unit, amount in budgets]
+        fraction = ", ".join(f"{s / (PAPER_EPISODES * MAX_EPISODE_STEPS):.1%}" for s in sorted(steps))
+        returns = final[final["task"] == task]
+        stage = "; ".join(f"{method_label(m)} {tables.fmt(g['score'].min(), 3)}–{tables.fmt(g['score'].max(), 3)}"
+                          for m, g in returns.groupby("method"))
+        parts.append(f"{data.meta[task].label}: {fraction} of the paper's {PAPER_EPISODES} episodes × "
+                     f"{MAX_EPISODE_STEPS} steps, final training returns {stage or '—'}")
+    return "; ".join(parts)
 
 
 # ------------------------------------------------------------------ timing
@@ -263,23 +168,15 @@ def _seconds(start: str, end: str) -> float:
     return (dt.datetime.fromisoformat(end) - dt.datetime.fromisoformat(start)).total_seconds()
 
 
-def measure_throughput(db: str | Path | sqlite3.Connection, data: rdata.ReportData, cores: int) -> Throughput | None:
+def measure_throughput(db: str | Path, data: rdata.ReportData, cores: int) -> Throughput | None:
     """Member env steps trained per second of wall clock, from the finished runs' start and finish times."""
     finished = data.runs[data.runs["status"] == "finished"]
     if finished.empty or data.episodes.empty:
         return None
     steps = int(data.episodes[data.episodes["run_id"].isin(finished["run_id"])].groupby("run_id")["env_step"].max().sum())
     seconds = _seconds(finished["started_at"].dropna().min(), finished["finished_at"].dropna().max())
-    test_seconds = None
-    conn = db if isinstance(db, sqlite3.Connection) else sqlite3.connect(f"file:{db}?mode=ro", uri=True)
-    try:
-        ids = ",".join(str(int(r)) for r in finished["run_id"])
-        span = conn.execute(f"SELECT MIN(created_at), MAX(created_at) FROM test_sets WHERE run_id IN ({ids})").fetchone()
-    finally:
-        if conn is not db:
-            conn.close()
-    if span and span[0] and span[1]:
-        test_seconds = _seconds(span[0], span[1])
+    first, last = results.test_set_span(db, [int(r) for r in finished["run_id"]])
+    test_seconds = _seconds(first, last) if first and last else None
     return Throughput(steps, seconds, cores, test_seconds)
 
 
@@ -310,22 +207,40 @@ def _duration(seconds: float) -> str:
 
 
 # ------------------------------------------------------------------ the page
-def render(data: rdata.ReportData, claims: Sequence[Claim], statistics: tables.Statistics,
-           throughput: Throughput | None, studies: dict[str, Experiment], figures: Sequence[Path], db_label: str,
-           page_dir: Path) -> str:
+@dataclass(frozen=True)
+class PageInputs:
+    """What the page shows besides the data: statistics, timing, figures and where things live."""
+
+    statistics: tables.Statistics
+    throughput: Throughput | None
+    studies: Mapping[str, Experiment]
+    figures: Sequence[Path]
+    db_label: str
+    page_dir: Path
+    data_dir: Path
+
+
+def render(data: rdata.ReportData, inputs: PageInputs) -> str:
     """The Markdown of REPRODUCTION.md."""
     stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     revisions = sorted(set(data.runs["git_revision"].dropna()))
+    shipped = os.path.relpath(inputs.data_dir, inputs.page_dir)
     lines = [
         "# Does slackrl reproduce the paper?",
         "",
-        f"Generated by `python -m slackrl.report.reproduction` (`make reproduce`) from `{db_label}`, experiment "
+        f"Generated by `slackrl reproduce` (`make reproduce`) from `{inputs.db_label}`, experiment "
         f"`{data.experiment}`, on {stamp} with slackrl {__version__}"
         + (f" (runs trained at {', '.join(r[:10] for r in revisions)})" if revisions else "") + ". Do not edit by hand.",
         "",
         f"**Budget.** {data.description or data.experiment}. Measured: {measured_budget(data)}. The paper trains "
-        "2000 episodes per run on six tasks with 12 seeds and tests 100 episodes per run: a claim that does not show "
-        "here may still hold at the paper's budget, and one that shows here may still be noise; each row says which.",
+        f"{PAPER_EPISODES} episodes per run on six tasks with 12 seeds and tests 100 episodes per run. Here: "
+        f"{budget_fraction(data)}. A claim that does not show here may still hold at the paper's budget, and one that "
+        "shows here may still be noise.",
+        "",
+        f"**The data.** `{shipped}/` holds the runs, training episodes and tests this page is measured on "
+        f"(`slackrl export --format csv` of them, without checkpoints or policies) and `{EXPERIMENT_FILE}`, the "
+        "experiment's definition; `slackrl.report.reproduction.claims_from_shipped_data` recomputes the claims table "
+        "from those files alone, and the test suite checks that it equals the table below.",
         "",
     ]
     counts = tables.run_counts(data)
@@ -333,20 +248,16 @@ def render(data: rdata.ReportData, claims: Sequence[Claim], statistics: tables.S
         lines += [tables.markdown(counts), ""]
     if data.missing:
         lines += ["Missing data:", ""] + [f"- {note}" for note in data.missing] + [""]
-    lines += ["## The claims", "", "| | the paper's claim | measured here | at this budget |", "|---|---|---|---|"]
-    for c in claims:
-        cells = (c.claim, c.measured(), VERDICT_TEXT[c.verdict])
-        lines.append(f"| ({c.key}) | " + " | ".join(cell.replace("|", "\\|") for cell in cells) + " |")
-    lines += ["", "How each row is measured (p-values two-sided unless stated, significance level 0.05):", ""]
-    lines += [f"- ({c.key}) {c.note}" for c in claims]
-    lines += ["", "## Figures", "", "From `slackrl report` on the same database (the report folder has them all, "
+    lines += ["## The claims", ""] + claims_section(data) + [""]
+    lines += ["## Where slackrl corrects the paper", "", *CORRECTIONS, ""]
+    lines += ["## Figures", "", "From `slackrl report` on the same database (the report folder has them all, "
               "with the statistics and report.html).", ""]
-    for path in figures:
-        lines.append(f"![{path.stem}]({os.path.relpath(path, page_dir)})")
+    for path in inputs.figures:
+        lines.append(f"![{path.stem}]({os.path.relpath(path, inputs.page_dir)})")
     lines += ["", "## Statistics", "", tables.METHODS_NOTE, ""]
-    for heading, frame in _claim_tables(statistics, data):
+    for heading, frame in _claim_tables(inputs.statistics, data):
         lines += [f"### {heading}", "", tables.markdown(frame), ""]
-    lines += _timing_section(throughput, studies)
+    lines += _timing_section(inputs.throughput, dict(inputs.studies))
     return "\n".join(lines).rstrip() + "\n"
 
 
@@ -405,10 +316,15 @@ def _timing_section(throughput: Throughput | None, studies: dict[str, Experiment
 
 def write_reproduction(db: str | Path, experiment: str = "paper-tiny", out: str | Path = "REPRODUCTION.md",
                        docs: str | Path = "docs", config: str | Path | None = None, cores: int | None = None,
-                       reps: int = stats.DEFAULT_REPS, studies: Sequence[str] = ("paper-small", "paper")) -> Path:
-    """Build the report of ``experiment``, copy its figures into ``docs``, write ``out``; return its path."""
+                       reps: int = stats.DEFAULT_REPS, studies: Sequence[str] = ("paper-small", "paper"),
+                       data_dir: str | Path | None = None,
+                       delta_loss_curves: Mapping[str, object] | None = None) -> Path:
+    """Build the report of ``experiment``, copy its figures into ``docs``, ship its data into ``data_dir`` (default
+    ``docs/reproduction``), write ``out``; return its path. ``delta_loss_curves``: Fig. 1's data (the caller computes
+    it, as for ``build_report``)."""
     out, docs = Path(out), Path(docs)
-    result = build_report(db, experiment, reps=reps)
+    data_dir = Path(data_dir) if data_dir is not None else docs / "reproduction"
+    result = build_report(db, experiment, reps=reps, delta_loss_curves=delta_loss_curves)
     data = rdata.load(db, experiment)
     statistics = tables.compute(data, np.random.default_rng(0), reps=reps)
     docs.mkdir(parents=True, exist_ok=True)
@@ -422,9 +338,10 @@ def write_reproduction(db: str | Path, experiment: str = "paper-tiny", out: str 
     config_path = Path(config) if config is not None else _default_config()
     known = load_experiments(config_path)
     chosen = {name: known[name] for name in studies if name in known}
-    throughput = measure_throughput(db, data, cores or os.cpu_count() or 1)
-    page = render(data, measure_claims(data, statistics), statistics, throughput, chosen, figures, str(db),
-                  out.resolve().parent)
+    ship_data(db, data, data_dir)
+    inputs = PageInputs(statistics, measure_throughput(db, data, cores or os.cpu_count() or 1), chosen, figures,
+                        str(db), out.resolve().parent, data_dir.resolve())
+    page = render(data, inputs)
     kept = kept_block(out)
     out.write_text(page + ("\n" + kept if kept else ""), encoding="utf-8")
     return out
@@ -434,7 +351,7 @@ KEPT_BEGIN = "<!-- kept: the robot study, written by benchmarks/impedance.py (ma
 KEPT_END = "<!-- /kept -->"
 NEW_PAGE_HEAD = """# Does slackrl reproduce the paper?
 
-The claims (a)–(f) are measured by `make reproduce`, which writes this page above the robot study below and keeps
+The paper's claims are measured by `make reproduce`, which writes this page above the robot study below and keeps
 the study; it has not been run since this page was created.
 """
 
@@ -465,25 +382,3 @@ def _default_config() -> Path:
     from importlib import resources
 
     return Path(str(resources.files("slackrl") / "experiments.toml"))
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description="Write REPRODUCTION.md: the paper's claims measured on one experiment.")
-    parser.add_argument("--db", default="results/paper-tiny.db", help="results database (default: %(default)s)")
-    parser.add_argument("--experiment", default="paper-tiny", help="experiment to measure (default: %(default)s)")
-    parser.add_argument("--out", default="REPRODUCTION.md", help="page to write (default: %(default)s)")
-    parser.add_argument("--docs", default="docs", help="folder for the page's figures (default: %(default)s)")
-    parser.add_argument("--config", default=None, help="experiments.toml with the studies to time (default: ./ or bundled)")
-    parser.add_argument("--cores", type=int, default=None, help="cores the experiment trained on (default: this machine's)")
-    args = parser.parse_args(argv)
-    try:
-        path = write_reproduction(args.db, args.experiment, args.out, args.docs, args.config, args.cores)
-    except SlackrlError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    print(f"wrote {path}")
-    return 0
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

@@ -112,7 +112,9 @@ def tests(db: str | Path | sqlite3.Connection, experiment: str | None = None, la
     p, amplitude, episode, episode_return, length, action_norm, log_pi (the episode's mean ln π of the executed
     actions under the learned policy; NaN for tests stored before slackrl recorded it, and where no policy acts, as
     in the 'fixed' baseline), entropy (discrete actions: the mean entropy of π(·|s) over the episode's states; NaN
-    for Box actions), perturb_squash (the map of the perturbation's noise, 'tanh' | 'squareplus'; '' for other
+    for Box actions), sampled_log_pi (the mean ln π of an action sampled from π(·|s) at each of the episode's states,
+    not executed: comparable with training's episodic ln π; NaN for tests stored before slackrl recorded it and where
+    no slackrl policy acts), perturb_squash (the map of the perturbation's noise, 'tanh' | 'squareplus'; '' for other
     tests and for discrete actions, whose perturbation is a uniformly random action), one column per episode metric
     the tasks report (e.g. tracking_error, exceedance, effort; NaN for tests without it), test_set_id and variant:
     one row per test episode."""
@@ -121,7 +123,8 @@ def tests(db: str | Path | sqlite3.Connection, experiment: str | None = None, la
     try:
         frame = pd.read_sql_query(
             "SELECT s.run_id, r.experiment, r.task, r.method, r.seed, s.kind, s.p, s.amplitude, t.episode,"
-            " t.episode_return, t.length, t.action_norm, t.log_pi, t.entropy, s.perturb_squash, s.test_set_id,"
+            " t.episode_return, t.length, t.action_norm, t.log_pi, t.entropy, t.sampled_log_pi, s.perturb_squash,"
+            " s.test_set_id,"
             " r.variant FROM test_episodes t"
             " JOIN test_sets s ON s.test_set_id = t.test_set_id JOIN runs r ON r.run_id = s.run_id"
             f"{where} ORDER BY s.run_id, s.test_set_id, t.episode", conn, params=params)
@@ -131,7 +134,7 @@ def tests(db: str | Path | sqlite3.Connection, experiment: str | None = None, la
     finally:
         if conn is not db:
             conn.close()
-    frame = frame.astype({"log_pi": float, "entropy": float})
+    frame = frame.astype({"log_pi": float, "entropy": float, "sampled_log_pi": float})
     if metrics.empty:
         return frame
     wide = metrics.astype({"value": float}).pivot(index=["test_set_id", "episode"], columns="name", values="value")
@@ -189,3 +192,14 @@ def config_runs(db: str | Path | sqlite3.Connection, experiment: str | None = No
         f" ON c.config_id = cr.config_id {where} ORDER BY c.experiment, c.config_id, cr.run_id",
         params,
     )
+
+
+def test_set_span(db: str | Path | sqlite3.Connection, run_ids: list[int]) -> tuple[str | None, str | None]:
+    """When the first and the last test set of ``run_ids`` were stored (ISO times; None, None without any)."""
+    if not run_ids:
+        return None, None
+    marks = ", ".join("?" * len(run_ids))
+    frame = _query(db, f"SELECT MIN(created_at) AS first, MAX(created_at) AS last FROM test_sets WHERE run_id IN ({marks})",
+                   tuple(run_ids))
+    first, last = (frame.iloc[0][c] for c in ("first", "last"))
+    return (None if pd.isna(first) else str(first)), (None if pd.isna(last) else str(last))

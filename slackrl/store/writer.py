@@ -241,9 +241,10 @@ class StoreWriter:
     def add_test_set(self, run_id: int, kind: str, p: float, amplitude: float, rows: Sequence[tuple],
                      perturb_squash: str = "", metrics: Sequence[Mapping[str, float]] = (),
                      traces: Mapping[int, Mapping[str, Sequence[float]]] | None = None) -> int:
-        """Store one complete test set: ``rows`` are (episode_return, length, action_norm[, log_pi[, entropy]]) per
-        episode — log_pi the mean ln π of the executed actions (None or NaN where the policy cannot score them), entropy
-        the mean entropy of π(·|s) for discrete actions (None, or absent, for Box actions); ``perturb_squash`` names the
+        """Store one complete test set: ``rows`` are (episode_return, length, action_norm[, log_pi[, entropy[,
+        sampled_log_pi]]]) per episode — log_pi the mean ln π of the executed actions (None or NaN where the policy
+        cannot score them), entropy the mean entropy of π(·|s) for discrete actions (None, or absent, for Box actions),
+        sampled_log_pi the mean ln π of actions sampled from π(·|s) at the visited states; ``perturb_squash`` names the
         map of the perturbed tests' noise ('' for other tests and for discrete actions); ``metrics`` one {name: value}
         per episode (the task's episode metrics); ``traces`` {episode: {signal: values per step}} for the episodes that
         were traced."""
@@ -255,9 +256,9 @@ class StoreWriter:
             )
             test_set_id = int(cur.lastrowid)
             self.conn.executemany(
-                "INSERT INTO test_episodes (test_set_id, episode, episode_return, length, action_norm, log_pi, entropy)"
-                " VALUES (?, ?, ?, ?, ?, ?, ?)",
-                [(test_set_id, i, float(r), int(n), float(a), *_optional_floats(rest, 2))
+                "INSERT INTO test_episodes (test_set_id, episode, episode_return, length, action_norm, log_pi, entropy,"
+                " sampled_log_pi) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                [(test_set_id, i, float(r), int(n), float(a), *_optional_floats(rest, 3))
                  for i, (r, n, a, *rest) in enumerate(rows)],
             )
             self.conn.executemany(
