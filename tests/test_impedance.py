@@ -247,3 +247,42 @@ def test_the_arm_renders_offscreen_or_says_why_not(tmp_path):
         assert "libegl1" in str(exc) and "libosmesa6" in str(exc)
         pytest.skip(f"no offscreen GL: {exc}")
     assert frames == 3 and out.stat().st_size > 1000
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_the_chatter_torque_is_the_noise_through_the_impedance_by_hand(dtype):
+    from slackrl.tasks.impedance import chatter_torque
+
+    jac = np.array([[0.2, 0.3, 0, 0, 0], [0, 0, 0.5, 0, 0], [0, 0, 0, 0.1, 0.4]], dtype=dtype)
+    k_p, k_d = np.array([100.0, 50.0, 0.0], dtype=dtype), np.array([10.0, 0.0, 5.0], dtype=dtype)
+    n_q = np.array([0, 0, 0.01, 0, 0], dtype=dtype)
+    n_v = np.array([1.0, 0, 0, 0, 1.0], dtype=dtype)
+    # damper: J n_v = (0.2, 0, 0.4), times k_d = (2, 0, 2), Jᵀ of that = (0.4, 0.6, 0, 0.2, 0.8);
+    # spring: J n_q = (0, 0.005, 0), times k_p = (0, 0.25, 0), Jᵀ of that = (0, 0, 0.125, 0, 0)
+    tau = chatter_torque(jac, k_p, k_d, n_q, n_v)
+    np.testing.assert_allclose(tau, [-0.4, -0.6, -0.125, -0.2, -0.8], rtol=1e-6 if dtype is np.float32 else 1e-12)
+    assert tau.dtype == dtype
+    np.testing.assert_array_equal(chatter_torque(jac, 0 * k_p, 0 * k_d, n_q, n_v), 0.0)  # no gains, no chatter
+    np.testing.assert_allclose(chatter_torque(jac, 2 * k_p, 2 * k_d, n_q, n_v), 2 * tau, rtol=1e-6)  # linear
+
+
+def test_the_controller_reads_the_state_through_that_noise(monkeypatch):
+    import copy
+
+    import slackrl.tasks.impedance as impedance
+
+    env = VariableImpedanceEnv()
+    env.reset(seed=4)
+    for _ in range(30):
+        env.step(np.ones(6))
+    generator = copy.deepcopy(env._noise)
+    noisy = env._feed_forward()
+    draw = generator.standard_normal(10)
+    monkeypatch.setattr(impedance, "ANGLE_NOISE", 0.0)
+    monkeypatch.setattr(impedance, "VELOCITY_NOISE", 0.0)
+    clean = env._feed_forward()
+    _, jac = env.kinematics.position_and_jacobian(env.data.qpos)
+    expected = impedance.chatter_torque(jac, env.k_p, env.k_d, 0.002 * draw[:5], 0.6 * draw[5:])
+    np.testing.assert_allclose(noisy - clean, expected, atol=1e-12)
+    assert np.abs(expected).max() > 0.01  # at k_p = 100, k_d = 6.5 the chatter is not negligible
+    env.close()

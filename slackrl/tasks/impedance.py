@@ -81,6 +81,12 @@ THERMAL_RISE = 40.0
 TARGET_LAG = 0.25
 """Seconds of the first-order lag with which the Interaction test's target follows the end-effector."""
 PAYLOAD_RADIUS = 0.03
+ANGLE_NOISE = 0.002
+"""rad (SD) of the joint angles the 50 Hz impedance loop reads: an SEA's output angle is its motor encoder less the
+measured spring deflection, and the deflection sensor's noise passes into it."""
+VELOCITY_NOISE = 0.6
+"""rad/s (SD) of the joint velocities the impedance loop reads: the output angle differentiated, hence far noisier
+than the angle itself. Chosen so that the Fixed impedance's effort, 2.7 N m without it, is the paper's 3.5 N m."""
 
 OBS_LAYOUT = {
     "angle": slice(0, 5), "velocity": slice(5, 10), "effort": slice(10, 15), "temperature": slice(15, 20),
@@ -103,6 +109,14 @@ def apply_action(k_p: np.ndarray, k_d: np.ndarray, action: np.ndarray) -> tuple[
     k_p = np.clip(k_p + a[:3] * STEP_FRACTION * KP_MAX, 0.0, KP_MAX)
     k_d = np.clip(k_d + a[3:] * STEP_FRACTION * KD_MAX, 0.0, KD_MAX)
     return k_p, k_d
+
+
+def chatter_torque(jac: np.ndarray, k_p: np.ndarray, k_d: np.ndarray, angle_noise: np.ndarray,
+                   velocity_noise: np.ndarray) -> np.ndarray:
+    """The joint torques that the sensor noise adds through the task-space impedance: −Jᵀ (k_p ⊙ J n_q + k_d ⊙ J n_q̇)
+    for joint-angle noise n_q and velocity noise n_q̇ (the spring reads p(q + n_q) ≈ p(q) + J n_q, the damper
+    J (q̇ + n_q̇)). It grows with both gains: the cost of a stiff, strongly damped impedance on a noisy arm."""
+    return -jac.T @ (k_p * (jac @ angle_noise) + k_d * (jac @ velocity_noise))
 
 
 def build_model(payload_mass: float = 0.0) -> mujoco.MjModel:
@@ -133,8 +147,9 @@ class VariableImpedanceEnv(gym.Env):
                                      " patterns; the target follows it", {"interaction": True},
                                      episodes=len(INTERACTION_PATTERNS)),
     }
-    revision = 1
-    """1: positions observed relative to p_ini in threshold units (0, the first release's: in metres)."""
+    revision = 2
+    """2: the impedance loop reads noisy joint angles and velocities (:func:`chatter_torque`); 1: positions observed
+    relative to p_ini in threshold units; 0, the first release's: in metres."""
     episode_metrics = ("tracking_error", "exceedance", "effort")
     trace_signals = TRACE_SIGNALS
 
@@ -180,9 +195,10 @@ class VariableImpedanceEnv(gym.Env):
             self.human = None
             self.trajectory = SineTrajectory.sample(rng, self.p_ini)
         self._resets += 1
+        self._noise = np.random.default_rng(rng.integers(2**63))  # its own stream: the same for any schedule
         self.p_tar, self.v_tar = self.p_ini.copy(), np.zeros(3)
         self.q_tar, self.qd_tar = self.centre.copy(), np.zeros(len(JOINTS))
-        self._feedforward = self._feed_forward()
+        self._feedforward = self._feed_forward(noisy=False)
         self.data.act[:] = np.clip(self._command(), -self.torque_limit, self.torque_limit)  # the servo was holding
         mujoco.mj_forward(self.model, self.data)
         self.effort = self.data.act.copy()
@@ -230,13 +246,18 @@ class VariableImpedanceEnv(gym.Env):
         self.q_tar = self.kinematics.inverse(self.p_tar, self.q_tar)
         self.qd_tar = self.kinematics.joint_velocity(self.q_tar, self.v_tar)
 
-    def _feed_forward(self) -> np.ndarray:
-        """Gravity compensation − gas-spring offset + the task-space impedance Jᵀ F, from the measured state;
-        also the human's joint torques (``_external``) for the Interaction test."""
+    def _feed_forward(self, noisy: bool = True) -> np.ndarray:
+        """Gravity compensation − gas-spring offset + the task-space impedance Jᵀ F, from the measured state (the
+        true one plus this period's sensor noise, :func:`chatter_torque`, unless not ``noisy``); also the human's
+        joint torques (``_external``) for the Interaction test."""
         q, qd = self.data.qpos.copy(), self.data.qvel.copy()
         p_obs, jac = self.kinematics.position_and_jacobian(q)
         force = self.k_p * (self.p_tar - p_obs) + self.k_d * (self.v_tar - jac @ qd)
         tau = self.kinematics.gravity(q) + jac.T @ force
+        if noisy:
+            noise = self._noise.standard_normal(2 * len(JOINTS))
+            tau += chatter_torque(jac, self.k_p, self.k_d, ANGLE_NOISE * noise[:len(JOINTS)],
+                                  VELOCITY_NOISE * noise[len(JOINTS):])
         tau[SHOULDER] -= GAS_SPRING_OFFSET
         self._external = np.zeros(len(JOINTS))
         if self.human is not None:
