@@ -2,8 +2,9 @@
 """The learning check of the variable-impedance task: Table I of the paper, reproduced in simulation.
 
 Trains, tests and reports an impedance experiment of experiments.toml through the CLI (`slackrl train`,
-`slackrl eval`, `slackrl report`: the commands a user types), then checks that both methods beat the Fixed
-impedance on return in the Vanilla test, prints the Table I it got beside the paper's, and appends both, with
+`slackrl eval`, `slackrl report`: the commands a user types), then checks that both methods reach the mean return
+of the best scripted constant impedance (:data:`slackrl.tasks.schedules.BEST_CONSTANT`, run on the same Vanilla
+trajectories) in the Vanilla test, prints the Table I it got beside the paper's, and appends both, with
 the verdict, to docs/impedance.md and into REPRODUCTION.md's robot-study section (unless --no-markdown). Reruns train nothing that is already finished.
 
     python benchmarks/impedance.py                          # impedance-small, as `make bench-impedance`
@@ -47,15 +48,40 @@ def just_trained_config(configs) -> str:
     return str(configs.loc[configs["latest"], "config_hash"].iloc[0])
 
 
-def vanilla_check(table) -> tuple[bool, str]:
-    """Whether SAC and the proposal both beat Fixed on mean return in the Vanilla test, and the numbers."""
+def best_constant_return(tests) -> float:
+    """The mean return of the best scripted constant impedance on the very trajectories of the Vanilla tests (the
+    same env seeds, so the comparison is paired)."""
+    from slackrl.evaluation.episodes import episode_seed
+    from slackrl.tasks.schedules import BEST_CONSTANT, evaluate
+
+    vanilla = tests[(tests["kind"] == "vanilla") & (tests["method"] == "fixed")]
+    seeds = [episode_seed(int(s), int(e), "vanilla") for s, e in zip(vanilla["seed"], vanilla["episode"])]
+    return evaluate([BEST_CONSTANT], seeds)[0]["return"]
+
+
+def vanilla_check(table, best_constant: float) -> tuple[bool, str]:
+    """Whether SAC and the proposal both reach the best constant impedance's mean return in the Vanilla test, and
+    the numbers."""
     vanilla = table[table["test"] == "vanilla"].set_index("method")["episode_return_mean"]
     missing = [m for m in ("fixed", "sac", "slack") if m not in vanilla]
     if missing:
         return False, f"no Vanilla tests of {', '.join(missing)}"
-    fixed = vanilla["fixed"]
-    ok = bool(vanilla["sac"] > fixed and vanilla["slack"] > fixed)
-    return ok, f"Vanilla return: Fixed {fixed:.2f}, SAC {vanilla['sac']:.2f}, Proposal {vanilla['slack']:.2f}"
+    ok = bool(vanilla["sac"] >= best_constant and vanilla["slack"] >= best_constant)
+    return ok, (f"Vanilla return: best constant impedance {best_constant:.2f}, Fixed {vanilla['fixed']:.2f}, SAC"
+                f" {vanilla['sac']:.2f}, Proposal {vanilla['slack']:.2f}")
+
+
+def curves(episodes, every: int = 5) -> str:
+    """Training curves as a Markdown table: per method, the mean over seeds of the return, ln π and α of every
+    ``every``-th episode and the last."""
+    last = int(episodes["episode"].max())
+    shown = sorted({*range(0, last + 1, every), last})
+    rows = episodes[episodes["episode"].isin(shown)].groupby(["method", "episode"])[["episode_return", "log_pi",
+                                                                                      "alpha"]].mean()
+    lines = ["| Method | Episode | Return (sampled actions) | ln π | α |", "|---|---|---|---|---|"]
+    for (method, episode), r in rows.iterrows():
+        lines.append(f"| {method} | {episode} | {r.episode_return:.1f} | {r.log_pi:.2f} | {r.alpha:.3g} |")
+    return "\n".join(lines) + "\n"
 
 
 def cpu_name() -> str:
@@ -68,7 +94,7 @@ def cpu_name() -> str:
     return platform.processor() or "unknown CPU"
 
 
-def section(experiment: str, command: str, budget: str, ours: str, verdict: str, ok: bool) -> str:
+def section(experiment: str, command: str, budget: str, ours: str, verdict: str, ok: bool, curve: str) -> str:
     stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     try:
         rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True,
@@ -80,8 +106,8 @@ def section(experiment: str, command: str, budget: str, ours: str, verdict: str,
         "",
         f"- Command: `{command}`, revision {rev}, {cpu_name()}, {os.cpu_count()} cores, load average"
         f" {os.getloadavg()[0]:.1f} at the end.",
-        f"- Learning check (both methods beat Fixed on return in the Vanilla test): **{'pass' if ok else 'FAIL'}**."
-        f" {verdict}.",
+        f"- Learning check (both methods reach the best scripted constant impedance's return in the Vanilla test):"
+        f" **{'pass' if ok else 'FAIL'}**. {verdict}.",
         "",
         "Ours (VariableImpedance-v0; mean (SD) over seeds × test episodes; best per test in bold):",
         "",
@@ -90,6 +116,10 @@ def section(experiment: str, command: str, budget: str, ours: str, verdict: str,
         "The paper's (the real arm):",
         "",
         PAPER_TABLE_1.rstrip(),
+        "",
+        "Training curves (mean over seeds; the paper's Table I has SAC's test ln π at 6.16, its constraint binding):",
+        "",
+        curve.rstrip(),
         "",
     ]) + "\n"
 
@@ -121,23 +151,24 @@ def main(argv: list[str] | None = None) -> int:
     if table.empty:
         print(f"no condition tests of experiment {args.experiment!r} in {args.db}", file=sys.stderr)
         return 1
-    ok, verdict = vanilla_check(table)
+    ok, verdict = vanilla_check(table, best_constant_return(tests))
     ours = conditions.markdown(table)
+    curve = curves(results.episodes(args.db, args.experiment, config_hash=trained))
     experiment = get_experiment(REPO / "experiments.toml", args.experiment)
     amount = args.episodes or experiment.budget.amount
     unit = "episodes" if args.episodes else experiment.budget.unit
     budget = f"{len(experiment.seeds)} seeds × {amount} {unit} per run, the {experiment.preset} preset"
-    print(f"\nOurs:\n{ours}\nThe paper's:\n{PAPER_TABLE_1}\n{'PASS' if ok else 'FAIL'}: {verdict}")
+    print(f"\nOurs:\n{ours}\nThe paper's:\n{PAPER_TABLE_1}\nCurves:\n{curve}\n{'PASS' if ok else 'FAIL'}: {verdict}")
     if not args.no_markdown:
         with open(REPO / "docs" / "impedance.md", "a", encoding="utf-8") as handle:
             command = " ".join(["python benchmarks/impedance.py", *(argv if argv is not None else sys.argv[1:])])
-            handle.write("\n" + section(args.experiment, command, budget, ours, verdict, ok))
+            handle.write("\n" + section(args.experiment, command, budget, ours, verdict, ok, curve))
         print("appended to docs/impedance.md")
         from slackrl.report.reproduction import write_kept_block
 
         study = ("## The robot study: Table I in simulation\n\nThe newest `make bench-impedance` entry of "
                  "[docs/impedance.md](docs/impedance.md) (which has the task's design notes and every earlier entry):\n\n")
-        entry = section(args.experiment, command, budget, ours, verdict, ok).replace("## ", "### ", 1)
+        entry = section(args.experiment, command, budget, ours, verdict, ok, curve).replace("## ", "### ", 1)
         write_kept_block(REPO / "REPRODUCTION.md", study + entry)
         print("and written into REPRODUCTION.md's robot-study section")
     return 0 if ok else 1

@@ -176,7 +176,8 @@ class TaskSettings:
     overrides: Mapping[str, Any] = field(default_factory=dict)
     perturb_squash: str | None = None
     test_conditions: tuple[str, ...] = ()
-    """Names of the task's declared test conditions to run (checked against the task when training starts)."""
+    """Names of the task's declared test conditions to run (checked against the task when training starts); none
+    listed: every condition the task declares."""
 
 
 @dataclass(frozen=True)
@@ -214,7 +215,7 @@ class Experiment:
 
     def runs(self) -> list[RunSpec]:
         """Expand into one RunSpec per (task, variant, method, seed), in that nesting order."""
-        from slackrl.train.envs import task_revision  # gymnasium's registry: only where runs are made
+        from slackrl.train.envs import task_conditions, task_revision  # gymnasium's registry: where runs are made
         specs: list[RunSpec] = []
         variants = self.variants or {"": {}}
         for task, (variant, variant_overrides) in ((t, v) for t in self.tasks for v in variants.items()):
@@ -239,7 +240,7 @@ class Experiment:
                             if settings.perturb_amplitude is not None
                             else self.perturb_amplitude,
                             perturb_squash=settings.perturb_squash or self.perturb_squash,
-                            test_conditions=settings.test_conditions,
+                            test_conditions=settings.test_conditions or tuple(task_conditions(task)),
                             task_revision=revision,
                         )
                     )

@@ -286,3 +286,39 @@ def test_the_controller_reads_the_state_through_that_noise(monkeypatch):
     np.testing.assert_allclose(noisy - clean, expected, atol=1e-12)
     assert np.abs(expected).max() > 0.01  # at k_p = 100, k_d = 6.5 the chatter is not negligible
     env.close()
+
+
+def test_an_ad_hoc_run_gets_the_task_s_own_test_conditions(tmp_path):
+    from slackrl.experiments import select_experiment
+
+    experiment = select_experiment(tmp_path / "none.toml", None, ["ImpedanceM"], ["slack"], [0], 10, None, [], None)
+    (spec,) = experiment.runs()
+    assert spec.test_conditions == ("fixed", "vanilla", "weight", "interaction")  # Table I's, as the task declares
+    assert spec.resolved()["test"]["conditions"] == list(spec.test_conditions) and spec.resolved()["task_revision"] == 2
+    assert spec.baseline_config() is not None  # so `slackrl eval` registers the Fixed baseline beside it
+
+
+def test_scripted_schedules_order_as_documented_on_a_fixed_trajectory():
+    from slackrl.tasks.schedules import ERROR_SCALED, FIXED, Constant, evaluate
+
+    # docs/impedance.md's table (six trajectories): the best constant (85, 2) is interior, ahead of Fixed, of
+    # all gains at their maxima and of k_p at its maximum; the error-scaled schedule beats it
+    schedules = [FIXED, Constant(100, 10), Constant(100, 2), Constant(85, 2), ERROR_SCALED]
+    returns = {row["name"]: row["return"] for row in evaluate(schedules, seeds=(100,))}
+    fixed, all_max, stiff, best, scaled = (returns[s.name] for s in schedules)
+    assert scaled > best > max(stiff, all_max, fixed)
+
+
+def test_table_1_marks_runs_of_an_older_task_revision():
+    import pandas as pd
+
+    from slackrl.report.conditions import revision_note
+
+    runs = pd.DataFrame({"task": ["VariableImpedance-v0", "VariableImpedance-v0", "Pendulum-v1"],
+                         "config": [{"task_revision": 1}, {"task_revision": 2}, {}]})
+    note = revision_note(runs, {"VariableImpedance-v0": 2})
+    assert note.startswith("VariableImpedance-v0: runs of task revision 1, older than its current revision 2")
+    assert "Pendulum" not in note and "\n" not in note
+    assert revision_note(runs.iloc[1:], {"VariableImpedance-v0": 2}) == ""  # current runs: nothing to say
+    assert VariableImpedanceEnv.revision == 2  # the current revision, as the report reads it
+    assert "revision 0" in revision_note(pd.DataFrame({"task": ["VariableImpedance-v0"], "config": [{}]}))

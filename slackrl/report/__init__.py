@@ -244,7 +244,7 @@ def build_report(db: str | Path | sqlite3.Connection, experiment: str | None = N
         shown = conditions.traced_episodes(data.traces, table1)
         if shown:
             emit("fig_test_episode", figures.trace_figure(shown, str(table1["test"].iloc[0])))
-        result.paths.extend(conditions.write(out, table1, data.experiment))
+        result.paths.extend(conditions.write(out, table1, data.experiment, conditions.revision_note(data.runs)))
 
     result.paths.extend(write_statistics(out, statistics, data))
     if statistics.baseline is None:
@@ -252,7 +252,8 @@ def build_report(db: str | Path | sqlite3.Connection, experiment: str | None = N
 
     sections = statistics_sections(statistics, data)
     if not table1.empty:
-        sections.insert(0, ("Table I: test conditions", f"<p>{escape(conditions.NOTE)}</p>"
+        sections.insert(0, ("Table I: test conditions", f"<p>{escape(conditions.NOTE)}"
+                                                        f" {escape(conditions.revision_note(data.runs))}</p>"
                                                         + conditions.html_table(table1)))
     page = html.render(data.experiment, data.description, entries, sections, tables.run_counts(data),
                        result.missing, data.config, run_configs(data), runs_note(data))

@@ -9,13 +9,14 @@ import html
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 import pandas as pd
 
 from slackrl.conditions import BASELINE_METHOD, STANDARD_KINDS
 from slackrl.report.data import method_order
+from slackrl.revisions import TASK_REVISIONS
 from slackrl.report.style import method_label
 
 
@@ -181,12 +182,27 @@ NOTE = ("Per test condition and method: mean (SD) over every test episode of eve
         "ln π: the mean log-likelihood of the policy's own (deterministic) actions.")
 
 
-def write(out: Path, frame: pd.DataFrame, experiment: str) -> list[Path]:
-    """table1.csv (numbers, with the bold flags) and table1.md."""
+def revision_note(runs: pd.DataFrame, current: Mapping[str, int] = TASK_REVISIONS) -> str:
+    """One sentence per task whose runs trained at a revision older than the task's ``current`` one ('' if none):
+    their numbers are of the task as it was."""
+    notes = []
+    for task, task_runs in runs.groupby("task", sort=False):
+        now = int(current.get(task, 0))
+        trained = sorted({int((c or {}).get("task_revision", 0)) for c in task_runs["config"]})
+        older = [r for r in trained if r < now]
+        if older:
+            notes.append(f"{task}: runs of task revision {', '.join(map(str, older))}, older than its current"
+                         f" revision {now}; their numbers are of the task as it was then.")
+    return " ".join(notes)
+
+
+def write(out: Path, frame: pd.DataFrame, experiment: str, revisions: str = "") -> list[Path]:
+    """table1.csv (numbers, with the bold flags) and table1.md (with ``revisions``, :func:`revision_note`)."""
     csv = out / "table1.csv"
     frame.to_csv(csv, index=False)
     md = out / "table1.md"
-    md.write_text(f"# Table I: {experiment}\n\n{NOTE}\n\n{markdown(frame)}", encoding="utf-8")
+    note = f"{NOTE} {revisions}".strip()
+    md.write_text(f"# Table I: {experiment}\n\n{note}\n\n{markdown(frame)}", encoding="utf-8")
     return [csv, md]
 
 

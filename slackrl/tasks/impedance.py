@@ -20,6 +20,16 @@ What this simulation chooses where the paper is silent:
   torque loop of an SEA); the delivered (spring) torque is the effort. Motor temperature: first order,
   dT/dt = (c τ² − (T − 25 °C)) / 120 s, c = 40 K at half the torque limit; it starts 0–10 K above ambient and does
   not act back on the dynamics.
+- Sensor noise (revision 2), the cost of high gains: the task-space impedance, computed at 50 Hz, reads the joint
+  angles and velocities through noise, n_q ~ N(0, 0.002² rad²) and n_q̇ ~ N(0, 0.6² rad²/s²) per joint, drawn anew
+  each control period and held for it (an SEA's output angle is its motor encoder less the measured spring
+  deflection; its velocity that angle differentiated, far noisier). Through the spring and damper the noise becomes
+  the chatter torque −Jᵀ (k_p ⊙ J n_q + k_d ⊙ J n_q̇) (:func:`chatter_torque`), which the 10 ms torque lag passes
+  into the effort and the motor heat: it grows with both gains, mostly with k_d. Stiffness without damping, on the
+  other hand, rings (k_p = 100 with k_d ≤ 1 loses the target), so k_p is bought with k_d. The velocity SD is set by
+  one number of Table I: the Fixed impedance's effort, 2.7 N m without noise, becomes 3.4 N m (the paper's 3.47).
+  The 2 ms joint servo's own low gains (below) are left noise-free, the reward and observation read the true state,
+  and the heat does not derate the torque limits (its 120 s time constant is six episodes long).
 - Gas spring: a constant 220 N between a point 5 cm below the shoulder axis and one 10 cm along the upper arm
   (about 6 N m of lift at the initial pose); the controller subtracts a constant 4.5 N m for it, so the arm is
   over-compensated by a pose-dependent torque (as the paper notes of its robot).
@@ -58,6 +68,7 @@ import mujoco
 import numpy as np
 
 from slackrl.conditions import TestCondition
+from slackrl.revisions import TASK_REVISIONS
 from slackrl.tasks.arm import JOINTS, PAYLOAD, SHOULDER, ArmKinematics, GasSpring, arm_xml, joint_centre
 from slackrl.tasks.trajectory import INTERACTION_PATTERNS, ScriptedHuman, SineTrajectory
 
@@ -147,7 +158,7 @@ class VariableImpedanceEnv(gym.Env):
                                      " patterns; the target follows it", {"interaction": True},
                                      episodes=len(INTERACTION_PATTERNS)),
     }
-    revision = 2
+    revision = TASK_REVISIONS["VariableImpedance-v0"]
     """2: the impedance loop reads noisy joint angles and velocities (:func:`chatter_torque`); 1: positions observed
     relative to p_ini in threshold units; 0, the first release's: in metres."""
     episode_metrics = ("tracking_error", "exceedance", "effort")
