@@ -157,11 +157,11 @@ def test_the_baselines_belong_to_the_config_they_are_compared_in(tested_db):
 
 
 def test_the_task_revision_is_part_of_a_runs_identity(tested_db, tmp_path):
-    """The impedance task's revision (1: positions in threshold units) is in its runs' and baselines' configs, a task
-    without one keeps the configs it always had, and a finished run of revision 0 does not pass for one of revision 1."""
+    """The impedance task's revision (2: sensor noise in the impedance loop) is in its runs' and baselines' configs, a
+    task without one keeps the configs it always had, and a finished run of revision 0 does not pass for a current one."""
     db, _ = tested_db
     runs = results.runs(db, "cond")
-    assert {r["task_revision"] for r in runs.config} == {1}  # the trained runs and the 'fixed' baselines alike
+    assert {r["task_revision"] for r in runs.config} == {2}  # the trained runs and the 'fixed' baselines alike
     plain = Experiment("plain", ("Pendulum-v1",), ("sac",), (0,), Budget("steps", 100))
     assert "task_revision" not in plain.runs()[0].resolved()
 

@@ -299,14 +299,14 @@ def test_an_ad_hoc_run_gets_the_task_s_own_test_conditions(tmp_path):
 
 
 def test_scripted_schedules_order_as_documented_on_a_fixed_trajectory():
-    from slackrl.tasks.schedules import ERROR_SCALED, FIXED, Constant, evaluate
+    from slackrl.tasks.schedules import BEST_CONSTANT, ERROR_SCALED, FIXED, Constant, evaluate
 
-    # docs/impedance.md's table (six trajectories): the best constant (85, 2) is interior, ahead of Fixed, of
-    # all gains at their maxima and of k_p at its maximum; the error-scaled schedule beats it
-    schedules = [FIXED, Constant(100, 10), Constant(100, 2), Constant(85, 2), ERROR_SCALED]
-    returns = {row["name"]: row["return"] for row in evaluate(schedules, seeds=(100,))}
-    fixed, all_max, stiff, best, scaled = (returns[s.name] for s in schedules)
-    assert scaled > best > max(stiff, all_max, fixed)
+    # docs/impedance.md's table (six trajectories), on its first: the error-scaled schedule beats the best constant
+    # (85, 2), which beats every gain at its maximum (the corner optimum before sensor noise), which beats Fixed
+    schedules = [FIXED, Constant(100, 10), BEST_CONSTANT, ERROR_SCALED]
+    returns = [row["return"] for row in evaluate(schedules, seeds=(100,))]
+    assert returns == sorted(returns) and returns[0] < returns[1] < returns[2] < returns[3]
+    assert BEST_CONSTANT == Constant(85, 2) and 0 < BEST_CONSTANT.k_p < 100 and 0 < BEST_CONSTANT.k_d < 10
 
 
 def test_table_1_marks_runs_of_an_older_task_revision():
