@@ -10,6 +10,7 @@ grows towards the threshold. ``python -m slackrl.tasks.schedules`` regenerates t
 from __future__ import annotations
 
 import argparse
+import sys
 from dataclasses import dataclass
 from typing import Iterable, Protocol, Sequence
 
@@ -18,7 +19,7 @@ import numpy as np
 from slackrl.tasks.impedance import KD_MAX, KP_MAX, OBS_LAYOUT, STEP_FRACTION, VariableImpedanceEnv
 
 SEEDS = tuple(range(100, 106))
-"""The trajectories the table is measured on (no training episode of a run with seed < 100 draws these)."""
+"""The env seeds of the trajectories the table is measured on."""
 KP_GRID = (25.0, 50.0, 70.0, 85.0, 100.0)
 KD_GRID = (1.0, 2.0, 3.0, 5.0, 10.0)
 """The constant schedules tabulated (k_p or k_d at 0 loses the target: docs/impedance.md)."""
@@ -138,6 +139,9 @@ def main(argv: list[str] | None = None) -> int:
                                      " test: every constant of a grid, then the error-scaled schedule.")
     parser.add_argument("--seeds", type=int, default=len(SEEDS), help="trajectories (seeds 100, 101, ...)")
     args = parser.parse_args(argv)
+    if args.seeds < 1:
+        print(f"--seeds {args.seeds}: expected a positive number of trajectories", file=sys.stderr)
+        return 2
     seeds = tuple(range(SEEDS[0], SEEDS[0] + args.seeds))
     rows = evaluate([*constant_grid(), ERROR_SCALED], seeds)
     print(markdown(sorted(rows, key=lambda row: -row["return"])))
