@@ -22,20 +22,24 @@ What this simulation chooses where the paper is silent:
   not act back on the dynamics.
 - Sensor noise (revision 2), the cost of high gains: the task-space impedance, computed at 50 Hz, reads the joint
   angles and velocities through noise, n_q ~ N(0, 0.002² rad²) and n_q̇ ~ N(0, 0.6² rad²/s²) per joint, drawn anew
-  each control period and held for it (an SEA's output angle is its motor encoder less the measured spring
+  each control period from the episode's own noise stream (seeded at reset, the same under any schedule) and held
+  for it (an SEA's output angle is its motor encoder less the measured spring
   deflection; its velocity that angle differentiated, far noisier). Through the spring and damper the noise becomes
   the chatter torque −Jᵀ (k_p ⊙ J n_q + k_d ⊙ J n_q̇) (:func:`chatter_torque`), which the 10 ms torque lag passes
   into the effort and the motor heat: it grows with both gains, mostly with k_d. Stiffness without damping, on the
   other hand, rings (k_p = 100 with k_d ≤ 1 loses the target), so k_p is bought with k_d. The velocity SD is set by
   one number of Table I: the Fixed impedance's effort, 2.7 N m without noise, becomes 3.4 N m (the paper's 3.47).
   The 2 ms joint servo's own low gains (below) are left noise-free, the reward and observation read the true state,
-  and the heat does not derate the torque limits (its 120 s time constant is six episodes long).
+  and the heat does not derate the torque limits (its 120 s time constant is six episodes long). With it the best
+  constant impedance is interior (k_p = 85, k_d = 2) and an error-scaled schedule beats it
+  (:mod:`slackrl.tasks.schedules`, docs/impedance.md).
 - Gas spring: a constant 220 N between a point 5 cm below the shoulder axis and one 10 cm along the upper arm
   (about 6 N m of lift at the initial pose); the controller subtracts a constant 4.5 N m for it, so the arm is
   over-compensated by a pose-dependent torque (as the paper notes of its robot).
 - Controller, run by the actuators every 2 ms: τ = K_q (q_tar − q) + D_q (q̇_tar − q̇) + τ_ff, with
   K_q = (4, 5, 2.6, 1, 0.2) N m/rad and D_q = (0.1, 0.13, 0.07, 0.02, 0.005) N m s/rad (low enough that the
-  Fixed test exceeds the threshold on about 5 % of its steps, as on the paper's robot); the feed-forward τ_ff =
+  Fixed test exceeded the threshold on about 5 % of its steps at revision 1, as on the paper's robot; about 10 %
+  with revision 2's noise, not retuned); the feed-forward τ_ff =
   gravity of the payload-free arm − gas-spring offset + Jᵀ (k_p ⊙ (p_tar − p_obs) + k_d ⊙ (ṗ_tar − ṗ_obs)),
   updated every 20 ms. The targets of a control period are those of its end; the reward compares them with the
   end-effector at that time.
