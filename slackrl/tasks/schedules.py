@@ -102,13 +102,14 @@ def rollout(schedule: Schedule, env: VariableImpedanceEnv, seed: int) -> dict[st
 
 
 def evaluate(schedules: Iterable[Schedule], seeds: Sequence[int] = SEEDS, **env_kwargs) -> list[dict]:
-    """Per schedule: name, the mean and SD over ``seeds`` of the return, and the mean of each episode metric."""
+    """Per schedule: name, each episode's return (``returns``, in the order of ``seeds``), their mean and SD, and
+    the mean of each episode metric."""
     env = VariableImpedanceEnv(**env_kwargs)
     rows = []
     for schedule in schedules:
         episodes = [rollout(schedule, env, seed) for seed in seeds]
         returns = np.array([e["return"] for e in episodes])
-        row = {"schedule": schedule, "name": schedule.name, "return": float(returns.mean()),
+        row = {"schedule": schedule, "name": schedule.name, "returns": returns, "return": float(returns.mean()),
                "return_sd": float(returns.std(ddof=1)) if len(returns) > 1 else float("nan")}
         row.update({k: float(np.mean([e[k] for e in episodes])) for k in episodes[0] if k != "return"})
         rows.append(row)
