@@ -31,7 +31,8 @@ What this simulation chooses where the paper is silent:
   one number of Table I: the Fixed impedance's effort, 2.7 N m without noise, becomes 3.4 N m (the paper's 3.47).
   The 2 ms joint servo's own low gains (below) are left noise-free, the reward and observation read the true state,
   and the heat does not derate the torque limits (its 120 s time constant is six episodes long). With it the best
-  constant impedance is interior (k_p = 85, k_d = 2) and an error-scaled schedule beats it
+  constant impedance is interior (k_p = 85, k_d = 2; k_d clearly, k_p within noise of 100) and an error-scaled
+  schedule beats it
   (:mod:`slackrl.tasks.schedules`, docs/impedance.md).
 - Gas spring: a constant 220 N between a point 5 cm below the shoulder axis and one 10 cm along the upper arm
   (about 6 N m of lift at the initial pose); the controller subtracts a constant 4.5 N m for it, so the arm is

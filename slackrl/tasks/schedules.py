@@ -76,7 +76,8 @@ class ErrorScaled:
 FIXED = Constant(50.0, 5.0)
 """The initial impedance held: Table I's Fixed."""
 BEST_CONSTANT = Constant(85.0, 2.0)
-"""The constant of the grid with the highest mean return (docs/impedance.md's table): k_p and k_d both interior."""
+"""The constant of the grid with the highest mean return (docs/impedance.md's table): k_d clearly interior, k_p
+ahead of 100 on average but not trajectory by trajectory."""
 ERROR_SCALED = ErrorScaled(Constant(85.0, 1.5), Constant(100.0, 4.0), start=0.5, full=0.9)
 """The state-dependent schedule of docs/impedance.md: about the best constant's gains while the error is under half
 the threshold, stiffer and more damped as it nears it."""
