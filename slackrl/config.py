@@ -77,8 +77,9 @@ class TrainConfig:
     squash_b: float = 1.0
     """The b of the squareplus family: a = u / √(u² + b)."""
     target_update: TargetUpdateKind = "polyak"
-    """'polyak'; 'tsoft' (Kobayashi & Ilboudo 2021, fixed ν); 'at-soft' (ν adapted by AdaTerm's rule) or 'cat-soft'
-    (AT-soft plus consolidation of the critics toward their targets; Kobayashi 2022, the slack paper's [23])."""
+    """'polyak'; 'tsoft' (Kobayashi & Ilboudo 2021, fixed ν); 'at-soft' (the target update in AdaTerm's form, its ν
+    adapted by AdaTerm's rule; with catsoft_beta_dof = 1 ν stays fixed, which is still not t-soft: see catsoft.py) or
+    'cat-soft' (AT-soft plus consolidation of the critics toward their targets; Kobayashi 2022, the slack paper's [23])."""
     tsoft_nu: float = 1.0
     """Degrees of freedom ν of the t-soft update."""
     catsoft_consolidation: float = 1.0

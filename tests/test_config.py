@@ -203,6 +203,10 @@ def test_shipped_ablation_switches_each_component():
     assert configs["polyak"].target_update == "polyak" and configs["switch-delta"].slack_switch == "delta"
     assert configs["tsoft"].target_update == "tsoft" and configs["at-soft"].target_update == "at-soft"
     assert configs["no-l2c2"].l2c2 is False
+    fixed = configs["at-soft-fixed-nu"]
+    assert fixed.target_update == "at-soft" and fixed.catsoft_beta_dof == 1.0  # between t-soft and AT-soft
+    two = {"adam": {"optimizer", "lr"}, "at-soft-fixed-nu": {"target_update", "catsoft_beta_dof"}}
     for name, config in configs.items():  # each variant changes what its name says and nothing else
         changed = {f for f in TrainConfig.__dataclass_fields__ if getattr(config, f) != getattr(full, f)}
-        assert len(changed) == (0 if name == "paper" else 2 if name == "adam" else 1), (name, changed)
+        assert changed == two.get(name, changed) and len(changed) == (0 if name == "paper" else len(two.get(name, "x"))), \
+            (name, changed)

@@ -75,6 +75,9 @@ def default_out_dir(db: str | Path | sqlite3.Connection, experiment: str) -> Pat
     return Path(db).parent / f"{Path(db).stem}-{safe}" / "report"
 
 
+SHARED_SCALE = "(R − min)/(max − min) per task, one scale for Figs. 4 and 6"
+"""How Figs. 4 and 6 normalise returns, written on their axes."""
+
 FIGURE_CAPTIONS = {
     "fig2_returns": ("Fig. 2: learning curves of the return",
                      "Training return of the sampled actions per episode: median over seeds (line) and interquartile "
@@ -188,7 +191,7 @@ def build_report(db: str | Path | sqlite3.Connection, experiment: str | None = N
     pert = rdata.by_task(perturbed_frame, data.tasks, data.methods)
     bounds = {t: b for t in data.tasks if (b := stats.min_max_bounds(det.get(t, {}), pert.get(t, {}))) is not None}
     if det:
-        emit("fig4_test_returns", figures.score_figure(data, det, "Normalised test return", normalise=True, kind=kind,
+        emit("fig4_test_returns", figures.score_figure(data, det, f"Deterministic test return, {SHARED_SCALE}", normalise=True, kind=kind,
                                                        bounds=bounds))
         box_tasks, discrete_tasks = rdata.tasks_of_kind(data, False), rdata.tasks_of_kind(data, True)
         if box_tasks:
@@ -209,10 +212,11 @@ def build_report(db: str | Path | sqlite3.Connection, experiment: str | None = N
 
         def p_title(meta: rdata.TaskMeta) -> str:
             values = ps.get(meta.task)
-            return f"{meta.label}  (p = {', '.join(f'{v:g}' for v in values)})" if values else meta.label
+            return (f"{meta.label}: perturbation probability {', '.join(f'{v:g}' for v in values)}" if values
+                    else meta.label)
 
         emit("fig6_perturbed_returns",
-             figures.score_figure(data, pert, "Normalised perturbed return", normalise=True, kind=kind, title=p_title,
+             figures.score_figure(data, pert, f"Perturbed test return, {SHARED_SCALE}", normalise=True, kind=kind, title=p_title,
                                   bounds=bounds))
     else:
         result.missing.append("Fig. 6 not drawn: no perturbed tests yet (run `slackrl eval --perturb`)")

@@ -43,15 +43,20 @@ CRITERIA = (
     Criterion("tracking_error", "Tracking error", "[m]", False, 3),
     Criterion("exceedance", "Threshold exceedance", "[%]", False),
     Criterion("effort", "Exerted effort", "[Nm]", False),
-    Criterion("action_norm", "Action norm", "[-]", False),
-    Criterion("log_pi", "Log-likelihood of policy", "[-]", False),
+    Criterion("action_norm_l2", "Action norm ‖a‖₂", "[-]", False),
+    Criterion("action_norm", "Action norm ‖a‖₂/√|A|", "[-]", False),
+    Criterion("sampled_log_pi", "Log-likelihood of policy (sampled a)", "[-]", False),
+    Criterion("log_pi", "Log-likelihood of the executed a", "[-]", False),
 )
-"""Table I's columns, in its order; any other episode metric a task reports follows, unbolded."""
-POLICY_ONLY = ("action_norm", "log_pi")
+"""Table I's columns, in its order; any other episode metric a task reports follows, unbolded. The paper's action
+norm (1.49–1.80 for |A| = 6) is on the scale of ‖a‖₂ with a ∈ (−1, 1)^|A|; ‖a‖₂/√|A| (at most 1) is the scale of
+the other figures. The paper's log-likelihood (SAC's 6.16 ≈ |A|, where its constraint binds) is that of actions
+sampled from the policy, as in training; the executed (deterministic) action's ln π, at the mode, reads higher."""
+POLICY_ONLY = ("action_norm_l2", "action_norm", "sampled_log_pi", "log_pi")
 """Criteria that do not apply to a baseline without a policy (Table I's N/A)."""
 TEST_COLUMNS = {"run_id", "experiment", "task", "method", "seed", "kind", "p", "amplitude", "episode",
-                "episode_return", "length", "action_norm", "log_pi", "entropy", "perturb_squash", "test_set_id",
-                "variant"}
+                "episode_return", "length", "action_norm", "action_norm_l2", "log_pi", "sampled_log_pi", "entropy",
+                "perturb_squash", "test_set_id", "variant"}
 """The columns of ``results.tests()`` that are not a task's episode metrics."""
 
 

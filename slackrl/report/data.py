@@ -169,6 +169,7 @@ def assemble(name: str, description: str, config: dict[str, Any], runs: pd.DataF
     :func:`slackrl.export.read_tables`); ``config`` is the experiment's definition. SlackrlError when there is nothing
     to report."""
     runs, episodes, tests = (with_variant_in_method(f.reset_index(drop=True)) for f in (runs, episodes, tests))
+    tests = with_l2_action_norm(tests, runs)
     if not tests.empty:  # the newest test set of each (run, kind)
         newest = tests.groupby(["run_id", "kind"])["test_set_id"].transform("max")
         tests = tests[tests["test_set_id"] == newest].reset_index(drop=True)
@@ -188,6 +189,16 @@ def assemble(name: str, description: str, config: dict[str, Any], runs: pd.DataF
     data = ReportData(name, description, config, runs, episodes, tests, tasks, methods, meta, traces=traces)
     data.missing = missing_notes(data)
     return data
+
+
+def with_l2_action_norm(tests: pd.DataFrame, runs: pd.DataFrame) -> pd.DataFrame:
+    """``tests`` with ``action_norm_l2`` = ‖a‖₂ = action_norm · √|A| for Box actions (NaN for discrete ones and where
+    |A| was not recorded): the paper's Table I scale beside the normalised one."""
+    if tests.empty or "act_dim" not in runs or "action_norm" not in tests:
+        return tests.assign(action_norm_l2=np.nan)
+    box = runs[runs.get("action_space", pd.Series("box", index=runs.index)).fillna("box") != "discrete"]
+    dims = box.set_index("run_id")["act_dim"].astype(float)
+    return tests.assign(action_norm_l2=tests["action_norm"] * np.sqrt(tests["run_id"].map(dims)))
 
 
 def _task_meta(task: str, task_runs: pd.DataFrame) -> TaskMeta:

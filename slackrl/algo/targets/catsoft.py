@@ -55,6 +55,21 @@ class ATSoftTarget:
     at rate τκ, so D reached 10⁵–10⁶ and κ stayed below 0.01 for ~2000 updates of Pendulum, and consolidation
     dragged the critics back to the frozen target; neither AT-soft nor CAT-soft then learned it in 6000 steps.
 
+    **How AT-soft with ν fixed (``beta_dof = 1``) differs from t-soft** (``tsoft.py``, same ν, τ and σ² start):
+
+    - the rate: AT-soft moves θ̄ by τκ = τ w/w_max, AdaTerm's normalised weight (τ at most, τ for D → 0);
+      t-soft by w/(W + w) with the weight sum W ← (1 − τ)(W + w), which is τ for w ≡ 1 and up to τ(ν + 1)/ν for
+      D → 0 (2τ at ν = 1). From a fresh copy (D ≈ 0) t-soft's first step is about twice AT-soft's;
+    - σ²: AT-soft's recursion is AdaTerm's (rate τκ, the extra max(ε², (s − Dσ²)/ν) term), t-soft's is
+      (1 − τ_σ)σ² + τ_σ s with τ_σ = τνw/(ν + 1), floored at its ``eps``.
+
+    So AT-soft is "t-soft with AdaTerm's update rule" ([23]'s abstract), not t-soft plus a moving ν; the ablation
+    steps through them one change at a time: t-soft → AT-soft with ν fixed (the rule's form) → AT-soft (ν adapts)
+    → CAT-soft (consolidation).
+
+    ν and the per-slice chain that moves it (w, w_max, the DoF rate) are float64 whatever the parameters' dtype, as
+    in ``optim/adaterm.py``: from ν ≈ 1 its steps are below float32's resolution.
+
     Statistics are per (member, copy) for the batched layers' (M, C, rows, cols) tensors — Q1 and Q2 are separate
     tensors — and per member otherwise (:func:`~slackrl.algo.optim.base.stat_axes`); members where ``active`` is
     False do not change, nor do their main networks. The update runs on all tensors at once (``torch._foreach_*``
