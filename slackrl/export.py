@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from slackrl.atomicfile import own_folder, write_atomic
 from slackrl.errors import ConfigError, SlackrlError
 from slackrl.store import results
 from slackrl.store.selection import Selection, choose
@@ -53,7 +54,7 @@ def export(db: str | Path | sqlite3.Connection, experiment: str, fmt: str, out_d
         raise SlackrlError(f"experiment '{experiment}' has no runs to export")
     out = Path(out_dir)
     try:
-        out.mkdir(parents=True, exist_ok=True)
+        own_folder(out, named=True)
     except OSError as exc:
         raise SlackrlError(f"cannot create the export folder {out}: {exc.strerror}") from None
     if fmt == "tensorboard":
@@ -65,11 +66,12 @@ def export(db: str | Path | sqlite3.Connection, experiment: str, fmt: str, out_d
     for name in TABLES:
         path = out / f"{name}.{fmt}"
         if fmt == "csv":
-            frames[name].to_csv(path, index=False)
+            data = frames[name].to_csv(index=False).encode("utf-8")
         else:
             try:
-                frames[name].to_parquet(path, index=False)
+                data = frames[name].to_parquet(index=False)
             except ImportError:
                 raise SlackrlError("Parquet export needs pyarrow: pip install 'slackrl[parquet]'") from None
+        write_atomic(path, data, folder_named=True)
         paths.append(path)
     return paths

@@ -11,9 +11,11 @@ from __future__ import annotations
 import contextlib
 import os
 import socket
+import tempfile
 from pathlib import Path
 
 from slackrl.artifacts import CHECKPOINTS
+from slackrl.atomicfile import own_folder, read_small, write_atomic
 from slackrl.errors import ConfigError, SlackrlError
 
 
@@ -34,6 +36,10 @@ def check_storage_folder(storage: str) -> Path:
     return path
 
 
+MARKER_LIMIT = 1024
+"""Bytes a marker may hold ('host:pid'); a larger file under a marker's name is not one."""
+
+
 def marker_path(storage: str | Path, sweep: str) -> Path:
     """The file by which a sweep's driver shows its workers which folder it means."""
     return Path(storage) / f".slackrl-sweep-{sweep}"
@@ -44,12 +50,12 @@ def place_marker(storage: str | Path, sweep: str) -> Path:
     remove the markers that drivers of this host left when they died (a SIGKILL leaves its marker behind)."""
     host = socket.gethostname()
     for old in Path(storage).glob(marker_path("", "*").name):
-        with contextlib.suppress(OSError, ValueError):
-            owner_host, _, pid = old.read_text().strip().rpartition(":")
+        with contextlib.suppress(OSError, ValueError):  # a FIFO or a link planted under that name is not read
+            owner_host, _, pid = read_small(old, MARKER_LIMIT).decode().strip().rpartition(":")
             if owner_host == host and not _pid_alive(int(pid)):
                 old.unlink()
     path = marker_path(storage, sweep)
-    path.write_text(f"{host}:{os.getpid()}\n")
+    write_atomic(path, f"{host}:{os.getpid()}\n".encode(), folder_named=True)
     return path
 
 
@@ -76,13 +82,13 @@ def check_worker_storage(storage: str | Path, sweep: str = "") -> None:
                            f" {marker_path(folder, sweep).name} is missing): on a cluster it must be a folder every"
                            " node mounts")
     try:
-        (folder / CHECKPOINTS).mkdir(exist_ok=True)
-        _probe_write(folder / CHECKPOINTS)
+        _probe_write(own_folder(folder / CHECKPOINTS))
     except OSError as exc:
         raise SlackrlError(f"--storage {storage} is not writable on node {host}: {exc.strerror or exc}") from None
 
 
 def _probe_write(folder: Path) -> None:
-    probe = folder / f".slackrl-probe-{socket.gethostname()}-{os.getpid()}"
-    probe.write_bytes(b"")
-    probe.unlink()
+    """Create and remove a new file in ``folder`` (a fresh random name, created exclusively: never through a link)."""
+    fd, probe = tempfile.mkstemp(prefix=f".slackrl-probe-{socket.gethostname()}-", dir=folder)
+    os.close(fd)
+    os.unlink(probe)

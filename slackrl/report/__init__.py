@@ -17,6 +17,7 @@ from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
+from slackrl.atomicfile import own_folder, write_atomic
 from slackrl.errors import ConfigError, SlackrlError
 from slackrl.report import data as rdata
 from slackrl.report import conditions, figures, html, stats, tables
@@ -147,7 +148,7 @@ def build_report(db: str | Path | sqlite3.Connection, experiment: str | None = N
     x = x or default_x(data.config)
     out = Path(out_dir) if out_dir is not None else default_out_dir(db, data.experiment)
     try:
-        out.mkdir(parents=True, exist_ok=True)
+        own_folder(out, named=out_dir is not None)
     except OSError as exc:
         raise SlackrlError(f"cannot create the report folder {out}: {exc.strerror}") from None
 
@@ -256,7 +257,7 @@ def build_report(db: str | Path | sqlite3.Connection, experiment: str | None = N
                                                         + conditions.html_table(table1)))
     page = html.render(data.experiment, data.description, entries, sections, tables.run_counts(data),
                        result.missing, data.config, run_configs(data), runs_note(data))
-    result.html.write_text(page, encoding="utf-8")
+    write_atomic(result.html, page.encode("utf-8"), folder_named=True)
     result.paths.append(result.html)
     return result
 
@@ -267,13 +268,13 @@ def write_statistics(out: Path, statistics: tables.Statistics, data: ReportData)
     for name, frame in (("stats_per_task", statistics.per_task), ("stats_comparisons", statistics.comparisons),
                         ("stats_aggregate", statistics.aggregate)):
         path = out / f"{name}.csv"
-        frame.to_csv(path, index=False)
+        write_atomic(path, frame.to_csv(index=False).encode("utf-8"), folder_named=True)
         paths.append(path)
     lines = [f"# Statistics: {data.experiment}", "", tables.METHODS_NOTE, ""]
     for heading, frame in statistic_frames(statistics, data):
         lines += [f"## {heading}", "", tables.markdown(frame), ""]
     path = out / "statistics.md"
-    path.write_text("\n".join(lines), encoding="utf-8")
+    write_atomic(path, "\n".join(lines).encode("utf-8"), folder_named=True)
     return paths + [path]
 
 

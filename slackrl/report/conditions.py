@@ -14,6 +14,7 @@ from typing import Sequence
 import numpy as np
 import pandas as pd
 
+from slackrl.atomicfile import write_atomic
 from slackrl.conditions import BASELINE_METHOD, STANDARD_KINDS
 from slackrl.report.data import method_order
 from slackrl.report.style import method_label
@@ -184,9 +185,9 @@ NOTE = ("Per test condition and method: mean (SD) over every test episode of eve
 def write(out: Path, frame: pd.DataFrame, experiment: str) -> list[Path]:
     """table1.csv (numbers, with the bold flags) and table1.md."""
     csv = out / "table1.csv"
-    frame.to_csv(csv, index=False)
+    write_atomic(csv, frame.to_csv(index=False).encode("utf-8"), folder_named=True)
     md = out / "table1.md"
-    md.write_text(f"# Table I: {experiment}\n\n{NOTE}\n\n{markdown(frame)}", encoding="utf-8")
+    write_atomic(md, f"# Table I: {experiment}\n\n{NOTE}\n\n{markdown(frame)}".encode("utf-8"), folder_named=True)
     return [csv, md]
 
 

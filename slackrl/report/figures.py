@@ -25,6 +25,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 from matplotlib.ticker import FuncFormatter, MaxNLocator
 
+from slackrl.atomicfile import write_atomic
 from slackrl.report import data as rdata
 from slackrl.report.stats import Interval, min_max_normalize
 from slackrl.report.style import REFERENCE_COLOR, method_color, method_label
@@ -427,7 +428,9 @@ def save(fig: Figure, stem: Path, formats: Sequence[str]) -> list[Path]:
     paths = []
     for fmt in formats:
         path = stem.with_suffix(f".{fmt}")
-        fig.savefig(path, format=fmt, dpi=STYLE["savefig.dpi"])
+        buffer = io.BytesIO()
+        fig.savefig(buffer, format=fmt, dpi=STYLE["savefig.dpi"])
+        write_atomic(path, buffer.getvalue(), folder_named=True)
         paths.append(path)
     return paths
 

@@ -69,8 +69,16 @@ class PrunePlan:
         return ", ".join([count(len(self.runs), "run"), count(len(self.configs), "config"), count(len(self.files), "file")])
 
 
-def _real(path: str | os.PathLike) -> str:
-    return os.path.realpath(path)
+def _entry(path: str | os.PathLike) -> str:
+    """One spelling of a directory entry: its folder resolved, its own name not (a link is the link, not its
+    target, so deleting it removes only the entry)."""
+    folder, name = os.path.split(os.path.abspath(path))
+    return os.path.join(os.path.realpath(folder), name)
+
+
+def _is_entry(path: str | os.PathLike) -> bool:
+    """A regular file or a link (whatever it points to: only the link would go), not a folder or a device."""
+    return os.path.islink(path) or os.path.isfile(path)
 
 
 def _file_pattern(prefix: str) -> re.Pattern:
@@ -91,7 +99,7 @@ def _files_of(run_ids: set[int], results_dir: Path | None, prefix: str) -> dict[
             continue
         for path in sorted(base.iterdir()):
             match = pattern.match(path.name)
-            if match and path.is_file():
+            if match and _is_entry(path):
                 out.setdefault(int(match.group(1) or match.group(2)), []).append(str(path))
     return out
 
@@ -160,31 +168,31 @@ def plan_delete(db: str | Path | sqlite3.Connection, run_ids: Iterable[int], res
 def _doomed_files(db: str | Path | sqlite3.Connection, doomed: set[int], results_dir: str | Path | None,
                   prefix: str, orphans: bool) -> list[tuple[str, str]]:
     runs = results.runs(db)
-    named = {}  # real path → run id of every file a run names
+    named = {}  # entry → run id of every file a run names
     for row in runs.itertuples():
         for path in (row.policy_path, row.checkpoint_path):
             if isinstance(path, str) and path and row.origin != IMPORTED:
-                named[_real(path)] = int(row.run_id)
+                named[_entry(path)] = int(row.run_id)
     files: dict[str, str] = {}
     folder = Path(results_dir) if results_dir is not None else None
     if folder is None:
         return []
-    for real, run_id in named.items():
-        if run_id in doomed and os.path.isfile(real) and owned_by_run(real, folder, prefix, run_id):
-            files[real] = f"of deleted run {run_id}"
+    for entry, run_id in named.items():
+        if run_id in doomed and _is_entry(entry) and owned_by_run(entry, folder, prefix, run_id):
+            files[entry] = f"of deleted run {run_id}"
     running = set(runs.loc[runs["status"] == "running", "run_id"])
     known = set(runs["run_id"])
     for run_id, paths in _files_of(known | doomed, folder, prefix).items():
         for path in paths:
-            real = _real(path)
-            if real in files or run_id in running or not owned_by_run(path, folder, prefix, run_id):
+            entry = _entry(path)
+            if entry in files or run_id in running or not owned_by_run(path, folder, prefix, run_id):
                 continue
             if run_id in doomed:
-                files[real] = f"of deleted run {run_id}"
+                files[entry] = f"of deleted run {run_id}"
             elif orphans and run_id not in known:
-                files[real] = f"orphaned: run {run_id} is not in the database"
-            elif orphans and real not in named:
-                files[real] = f"orphaned: run {run_id} no longer names it"
+                files[entry] = f"orphaned: run {run_id} is not in the database"
+            elif orphans and entry not in named:
+                files[entry] = f"orphaned: run {run_id} no longer names it"
     return sorted(files.items())
 
 
@@ -199,5 +207,5 @@ def execute(conn: sqlite3.Connection, make_plan: Callable[[sqlite3.Connection], 
         for run in plan.runs:  # episodes, tests and config links go with their run (ON DELETE CASCADE)
             conn.execute("DELETE FROM runs WHERE run_id = ?", (run.run_id,))
     for path, _ in plan.files:
-        Path(path).unlink(missing_ok=True)
+        Path(path).unlink(missing_ok=True)  # the entry: a link goes, what it points to stays
     return plan
