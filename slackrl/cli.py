@@ -18,15 +18,17 @@ from typer.core import TyperCommand, TyperGroup, TyperOption
 
 from slackrl import __version__
 from slackrl.errors import INTERRUPTED, RUNTIME_FAILURE, USAGE_ERROR, ConfigError, SlackrlError
+from slackrl.signals import TERMINATED, Terminated, sigterm_as_interrupt
+from slackrl.terminal import labelled
 
 _WIDTH = shutil.get_terminal_size(fallback=(160, 24)).columns  # logs and pipes get wide tables, not wrapped ones
-console = Console(width=_WIDTH)
-err_console = Console(stderr=True, width=_WIDTH)
+console = Console(width=_WIDTH, markup=False)  # names from the database, a TOML file or a flag print as written
+err_console = Console(stderr=True, width=_WIDTH, markup=False)
 
 
 def fail(message: str, code: int = USAGE_ERROR) -> None:
     """Print a one-line error and exit non-zero."""
-    err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    err_console.print(labelled("error:", "bold red", message), highlight=False, soft_wrap=True)
     raise typer.Exit(code)
 
 
@@ -61,10 +63,11 @@ class Group(TyperGroup):
             code = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
         except click_exceptions.ClickException as exc:  # a usage error: unknown flag, bad value, missing option
             where = f" (see '{exc.ctx.command_path} --help')" if getattr(exc, "ctx", None) is not None else ""
-            err_console.print(f"[bold red]error:[/] {exc.format_message()}{where}", highlight=False, soft_wrap=True)
+            err_console.print(labelled("error:", "bold red", f"{exc.format_message()}{where}"), highlight=False,
+                              soft_wrap=True)
             sys.exit(exc.exit_code)
         except typer.Abort:
-            err_console.print("[bold red]error:[/] aborted", highlight=False)
+            err_console.print(labelled("error:", "bold red", "aborted"), highlight=False)
             sys.exit(RUNTIME_FAILURE)
         sys.exit(code if isinstance(code, int) else 0)
 
@@ -140,15 +143,21 @@ def main(
 
 
 def guarded(fn: Callable[[], int | None]) -> None:
-    """Run a command body, turning every error into a one-line message and its exit status (2 usage, 1 runtime)."""
+    """Run a command body, turning every error into a one-line message and its exit status (2 usage, 1 runtime;
+    130 after Ctrl-C, 143 after SIGTERM, which stops it the same way)."""
     try:
-        code = fn()
+        with sigterm_as_interrupt() as sigterm:
+            code = fn()
+        if code == INTERRUPTED and sigterm.received:
+            code = TERMINATED
     except SlackrlError as exc:
         fail(str(exc), exc.exit_code)
     except sqlite3.Error as exc:  # anything the store did not anticipate: still one line, still non-zero
         fail(f"database error: {exc}", RUNTIME_FAILURE)
     except OSError as exc:
         fail(f"{exc.strerror or exc}{': ' + str(exc.filename) if exc.filename else ''}", RUNTIME_FAILURE)
+    except Terminated:
+        fail("terminated (SIGTERM)", TERMINATED)
     except KeyboardInterrupt:
         fail("interrupted", INTERRUPTED)
     if code:
@@ -345,9 +354,9 @@ def eval_(
                                        perturb_squash, allow_network_db)
         console.print(f"tested {len(summary.tested)} test sets · skipped {summary.skipped} already done", highlight=False)
         for rid, error in summary.errors.items():
-            err_console.print(f"[red]run {rid}:[/] {error}", highlight=False)
+            err_console.print(labelled(f"run {rid}:", "red", error), highlight=False)
         if summary.interrupted:
-            err_console.print("[yellow]interrupted:[/] rerun to finish the remaining tests")
+            err_console.print(labelled("interrupted:", "yellow", "rerun to finish the remaining tests"))
         return interrupted_or_failed_status(summary.interrupted, bool(summary.errors))
 
     guarded(body)

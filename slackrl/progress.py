@@ -6,6 +6,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from slackrl.records import Record
+from slackrl.terminal import labelled
 from slackrl.sweep.scheduler import SweepSummary
 from slackrl.store.writer import RunRow
 
@@ -17,7 +18,7 @@ class SweepProgress:
         self.console, self.enabled = console, enabled
         self.progress = Progress(
             TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[unit]}"),
-            TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.fields[latest]}"),
+            TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.fields[latest]}", markup=False),
             console=console, disable=not enabled, transient=False,
         )
         self.bar = None
@@ -67,16 +68,17 @@ class SweepProgress:
         """Print what happened; return the exit status (130 when interrupted, 1 when a run failed, else 0)."""
         c = self.console
         c.print(
-            f"[bold]{summary.experiment}[/]: {summary.total} runs · trained {len(summary.trained)} · finished"
+            labelled(f"{summary.experiment}:", "bold", f"{summary.total} runs · trained {len(summary.trained)} · finished"
             f" {len(summary.finished)} · failed {len(summary.failed)} · skipped {summary.skipped_finished} finished"
             + (f", {summary.skipped_failed} failed (use --retry-failed)" if summary.skipped_failed else "")
-            + (f", {summary.busy_elsewhere} being trained by another process" if summary.busy_elsewhere else ""),
+            + (f", {summary.busy_elsewhere} being trained by another process" if summary.busy_elsewhere else "")),
             highlight=False,
         )
         for run_id, error in summary.failed.items():
-            c.print(f"[red]run {run_id} failed:[/] {error}", highlight=False)
+            c.print(labelled(f"run {run_id} failed:", "red", error), highlight=False)
         if summary.interrupted:
-            c.print("[yellow]interrupted:[/] unfinished runs are marked 'interrupted'; rerun the same command to resume")
+            c.print(labelled("interrupted:", "yellow", "unfinished runs are marked 'interrupted'; rerun the same command"
+                             " to resume"))
         return interrupted_or_failed_status(summary.interrupted, bool(summary.failed))
 
 

@@ -48,7 +48,7 @@ def run_progress(db: str, experiment: str | None) -> pd.DataFrame:
             budget=f"{budget['amount']} {budget['unit']}" if budget["amount"] else "—",
             progress=done / budget["amount"] if budget["amount"] else 1.0,  # a baseline run: nothing to train
             remaining=max(budget["amount"] - done, 0), unit=budget["unit"], rate=rate, raw_rate=raw_rate,
-            error=run.error or "", precision=_precision_cell(run.config["train"].get("precision"), run.precision),
+            error=run.error if isinstance(run.error, str) else "", precision=_precision_cell(run.config["train"].get("precision"), run.precision),
         ))
     frame = pd.DataFrame(rows)
     measured = frame[frame["rate"] > 0].groupby(["task", "unit"])["rate"].median()

@@ -17,6 +17,7 @@ from pathlib import Path
 from slackrl.artifacts import CHECKPOINTS
 from slackrl.atomicfile import own_folder, read_small, write_atomic
 from slackrl.errors import ConfigError, SlackrlError
+from slackrl.store.heartbeat import pid_alive
 
 
 def check_storage_folder(storage: str) -> Path:
@@ -52,21 +53,11 @@ def place_marker(storage: str | Path, sweep: str) -> Path:
     for old in Path(storage).glob(marker_path("", "*").name):
         with contextlib.suppress(OSError, ValueError):  # a FIFO or a link planted under that name is not read
             owner_host, _, pid = read_small(old, MARKER_LIMIT).decode().strip().rpartition(":")
-            if owner_host == host and not _pid_alive(int(pid)):
+            if owner_host == host and not pid_alive(int(pid)):
                 old.unlink()
     path = marker_path(storage, sweep)
     write_atomic(path, f"{host}:{os.getpid()}\n".encode(), folder_named=True)
     return path
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def check_worker_storage(storage: str | Path, sweep: str = "") -> None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -21,7 +22,7 @@ from slackrl.sweep.executors import connect_backend, make_executor
 from slackrl.experiments import baseline_config, config_hash
 from slackrl.records import Record, TaskFacts
 from slackrl.train.envs import task_conditions
-from slackrl.sweep.scheduler import default_workers, resolve_device
+from slackrl.sweep.scheduler import default_workers, positive_option, resolve_device
 from slackrl.store import StoreWriter, connect
 
 
@@ -178,6 +179,7 @@ def run_eval(db: str, experiment: str | None = None, episodes: int | None = None
     """Test every finished run that lacks the requested tests; results go to the database as they arrive."""
     if episodes is not None and episodes <= 0:
         raise ConfigError(f"--test-episodes {episodes}: expected a positive integer")
+    positive_option("--workers", workers, 1)
     if not Path(db).is_file():
         raise DatabasePathError(f"database {db} does not exist (train something first, or pass --db PATH)")
     check_local_database(db, allow_network_db)
@@ -210,7 +212,10 @@ def _test(writer: StoreWriter, db: str, experiment: str | None, episodes: int | 
     jobs = batch_requests(requests, n_workers)
     executor = make_executor(backend, len(jobs), device, 1, address)
 
+    policies = {r.run_id: r.policy_path for r in requests}
+
     def write(records: list[Record]) -> None:
+        records = [unusable_as_failed(r, policies.get(r.run_id, "")) for r in records]
         writer.write(records)
         for r in records:
             if r.kind == "test_set":
@@ -223,6 +228,20 @@ def _test(writer: StoreWriter, db: str, experiment: str | None, episodes: int | 
     except KeyboardInterrupt:
         summary.interrupted = True
     return summary
+
+
+def unusable_as_failed(record: Record, policy_path: str) -> Record:
+    """A test set with a non-finite return becomes that run's ``test_failed`` record with the reason (nothing of it is
+    stored; the other runs' test sets are); any other record stays as it is."""
+    if record.kind != "test_set":
+        return record
+    for episode, (episode_return, *_) in enumerate(record.payload["rows"]):
+        if not math.isfinite(float(episode_return)):
+            where = f"policy file {policy_path}" if policy_path else f"run {record.run_id}"
+            return Record("test_failed", record.run_id, {
+                "error": f"{where}: test episode {episode} of its {record.payload['kind']} test returned"
+                         f" {episode_return}: not stored"})
+    return record
 
 
 SB3_METHOD = "sb3-sac"

@@ -252,10 +252,16 @@ class EvalRequest:
     """How many of the first episodes keep the task's per-step signals."""
 
     def load(self) -> Policy:
-        """The policy to test; SlackrlError naming the file when it is missing, corrupt or unsafe."""
+        """The policy to test; SlackrlError naming the file when it is missing, corrupt, unsafe or has non-finite
+        weights (a run that diverged: its test would store no number)."""
         if self.policy is None:
-            return load_policy(self.policy_path)
-        return load_policy_bytes(self.policy, f"policy file {self.policy_path}")
+            policy = load_policy(self.policy_path)
+        else:
+            policy = load_policy_bytes(self.policy, f"policy file {self.policy_path}")
+        bad = [name for name, value in policy.actor.state_dict().items() if not torch.isfinite(value).all()]
+        if bad:
+            raise SlackrlError(f"policy file {self.policy_path} has non-finite weights ({bad[0]}): not tested")
+        return policy
 
 
 @dataclass(frozen=True)

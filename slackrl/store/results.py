@@ -16,6 +16,7 @@ import pandas as pd
 
 from slackrl.errors import ConfigError, did_you_mean
 from slackrl.store.db import open_existing
+from slackrl.store.heartbeat import owner_alive
 
 LATEST_CONFIG = ("SELECT c.config_id FROM experiment_configs c WHERE c.experiment = {alias}.experiment"
                  " ORDER BY c.train_order DESC LIMIT 1")
@@ -72,18 +73,24 @@ def runs(db: str | Path | sqlite3.Connection, experiment: str | None = None, lat
     before slackrl recorded them), action_space ('box' | 'discrete'; missing for runs registered before slackrl knew
     discrete actions, all of them Box), precision ('fp32' | 'bf16': what the config's precision resolved to when it
     trained), origin ('trained', or 'imported' for a baseline tested with `slackrl eval --import-sb3`) and node (where
-    the run trained last: a Ray node id, or a host name off Ray)."""
+    the run trained last: a Ray node id, or a host name off Ray).
+
+    A run stored as running whose driver is gone (its process on this host, or a stale heartbeat elsewhere) is
+    'interrupted': the next `slackrl train` resumes it."""
     where, params = _where(db, experiment, latest_only, config_hash)
     frame = _query(
         db,
         f"SELECT r.run_id, r.experiment, r.task, r.method, r.seed, r.status, r.config, r.started_at, r.finished_at,"
         f" r.error, r.variant, r.config_hash, r.checkpoint_path, r.checkpoint_episode, r.policy_path, r.package_version,"
-        f" r.git_revision, r.act_dim, r.simulator, r.action_space, r.precision, r.origin, r.node FROM runs r{where}"
-        " ORDER BY r.run_id",
+        f" r.git_revision, r.act_dim, r.simulator, r.action_space, r.precision, r.origin, r.node, r.owner,"
+        f" r.heartbeat_at FROM runs r{where} ORDER BY r.run_id",
         params,
     )
     frame["config"] = frame["config"].map(json.loads)
-    return frame
+    abandoned = [status == "running" and isinstance(owner, str) and not owner_alive(owner, beat)
+                 for status, owner, beat in zip(frame["status"], frame["owner"], frame["heartbeat_at"])]
+    frame.loc[abandoned, "status"] = "interrupted"
+    return frame.drop(columns=["owner", "heartbeat_at"])
 
 
 def episodes(db: str | Path | sqlite3.Connection, experiment: str | None = None, latest_only: bool = False,

@@ -227,6 +227,10 @@ class StoreWriter:
                     (status, error, run_id),
                 )
 
+    def outcome(self, run_id: int) -> tuple[str, str | None]:
+        """(status, error) of a run as stored: what a summary of the sweep reports."""
+        return self.conn.execute("SELECT status, error FROM runs WHERE run_id = ?", (run_id,)).fetchone()
+
     # ------------------------------------------------------------ tests
     def has_test_set(self, run_id: int, kind: str, p: float, amplitude: float, episodes: int,
                      perturb_squash: str = "") -> bool:

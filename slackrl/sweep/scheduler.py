@@ -9,10 +9,8 @@ from __future__ import annotations
 
 import math
 import os
-import socket
 import sqlite3
 import uuid
-import datetime as dt
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,13 +29,12 @@ from slackrl.records import Record, TaskFacts
 from slackrl.store import StoreWriter, atomic, connect
 from slackrl.store.db import now
 from slackrl.store.filesystem import check_local_database
-from slackrl.store.heartbeat import Heartbeat
+from slackrl.store.heartbeat import STALE_HEARTBEAT, Heartbeat, owner_alive  # noqa: F401 (both are read from here)
 from slackrl.store.writer import RunRow, owner_id
 from slackrl.algo.temperature import check_delta_bar
 from slackrl.train.trainer import GroupSpec, MemberSpec
 
 DEVICES = ("cpu", "cuda", "auto")
-STALE_HEARTBEAT = dt.timedelta(minutes=15)
 
 
 def resolve_device(device: str) -> str:
@@ -141,24 +138,6 @@ def plan_groups(rows: Sequence[RunRow], group_size: int, storage: str, file_pref
     return groups
 
 
-def owner_alive(owner: str | None, heartbeat_at: str | None) -> bool:
-    """Whether the driver that claimed a run still exists (same host: its pid; elsewhere: a fresh heartbeat)."""
-    if not owner:
-        return False
-    host, _, pid = owner.rpartition(":")
-    if host == socket.gethostname() and pid.isdigit():
-        try:
-            os.kill(int(pid), 0)
-        except ProcessLookupError:
-            return False
-        except PermissionError:
-            return True
-        return True
-    if heartbeat_at is None:
-        return False
-    return dt.datetime.now(dt.timezone.utc) - dt.datetime.fromisoformat(heartbeat_at) < STALE_HEARTBEAT
-
-
 @dataclass
 class SweepOptions:
     """How to run a sweep (none of this changes a run's identity)."""
@@ -189,6 +168,15 @@ class SweepSummary:
     finished: list[int] = field(default_factory=list)
     failed: dict[int, str] = field(default_factory=dict)
     interrupted: bool = False
+
+
+def positive_option(flag: str, value: int | None, default: int) -> int:
+    """``value`` (``default`` when not given); ConfigError unless it is a positive integer (0 is not 'the default')."""
+    if value is None:
+        return default
+    if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+        raise ConfigError(f"{flag} {value}: expected a positive integer")
+    return value
 
 
 def claim_runs(conn: sqlite3.Connection, rows: Sequence[RunRow], owner: str, retry_failed: bool,
@@ -233,6 +221,8 @@ def run_experiment(
     device = resolve_device(options.device)
     check_local_database(db_path, options.allow_network_db)
     storage = check_storage_folder(options.storage) if options.storage else Path(options.results_dir).absolute()
+    group_size = positive_option("--group-size", options.group_size, default_group_size(device))
+    max_workers = positive_option("--workers", options.workers, default_workers(device))
     connect_backend(options.backend, options.address, device)  # everything that can be refused is, before the database
     conn = connect(db_path)
     storage.mkdir(parents=True, exist_ok=True)
@@ -248,24 +238,20 @@ def run_experiment(
         summary.trained = [r.run_id for r in claimed]
         if on_plan:
             on_plan(claimed)
-        group_size = options.group_size or default_group_size(device)
-        if group_size <= 0:
-            raise ConfigError(f"--group-size {group_size}: expected a positive integer")
         groups = plan_groups(claimed, group_size, str(storage), options.file_prefix, sweep)
-        workers = options.workers or default_workers(device)
-        if workers <= 0:
-            raise ConfigError(f"--workers {workers}: expected a positive integer")
-        workers = min(workers, max(len(groups), 1))
+        workers = min(max_workers, max(len(groups), 1))
         threads = worker_threads(options.backend, workers, device)
         executor = make_executor(options.backend, workers, device, threads, options.address)
 
         def write(records: list[Record]) -> None:
             writer.write(records)
-            for record in records:
-                if record.kind == "finished":
-                    summary.finished.append(record.run_id)
-                elif record.kind == "failed":
-                    summary.failed[record.run_id] = record.payload.get("error", "")
+            for record in records:  # what the writer stored: a finished run whose policy was lost is failed
+                if record.kind in ("finished", "failed"):
+                    status, error = writer.outcome(record.run_id)
+                    if status == "finished" and record.kind == "finished":
+                        summary.finished.append(record.run_id)
+                    elif status == "failed":
+                        summary.failed[record.run_id] = error or ""
             if on_records:
                 on_records(records)
 

@@ -42,7 +42,8 @@ def _exit_with_driver(driver_pid: int) -> None:
 def _init_worker(q, stop, threads: int, driver_pid: int | None = None) -> None:
     global _QUEUE, _STOP
     _QUEUE, _STOP = q, stop
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the driver decides how to stop
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the driver decides how to stop (SIGTERM to the whole job too)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     if driver_pid is not None:
         threading.Thread(target=_exit_with_driver, args=(driver_pid,), daemon=True, name="exit-with-driver").start()
     prepare_worker_process(threads)
