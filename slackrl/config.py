@@ -104,7 +104,11 @@ class TrainConfig:
     """Save a resumable checkpoint every this many episodes of a member (0 disables)."""
 
     def validate(self) -> "TrainConfig":
-        """Raise ConfigError naming the first field outside its range; return self."""
+        """Raise ConfigError naming the first field outside its range (every number must be finite); return self."""
+        for item in dataclasses.fields(self):
+            value = getattr(self, item.name)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ConfigError(f"{item.name} = {value!r} is out of range: expected a finite number")
         checks: list[tuple[bool, str, str]] = [
             (0 < self.gamma <= 1, "gamma", "a number in (0, 1]"),
             (0 < self.tau <= 1, "tau", "a number in (0, 1]"),

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import os
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -179,6 +180,28 @@ class TaskSettings:
     """Names of the task's declared test conditions to run (checked against the task when training starts)."""
 
 
+MAX_SEED = 2**63 - 1
+"""The largest seed: the database stores a seed as a signed 64-bit integer."""
+MAX_RUNS_VAR = "SLACKRL_MAX_RUNS"
+DEFAULT_MAX_RUNS = 10_000
+
+
+def max_runs() -> int:
+    """The most runs one experiment may expand into: $SLACKRL_MAX_RUNS, else 10 000 (the paper's study is 144)."""
+    value = os.environ.get(MAX_RUNS_VAR, "")
+    try:
+        return int(value) if value else DEFAULT_MAX_RUNS
+    except ValueError:
+        raise ConfigError(f"{MAX_RUNS_VAR}={value!r}: expected an integer") from None
+
+
+def check_seeds(seeds: Sequence[int], label: str) -> None:
+    """ConfigError (one line) for a seed outside [0, 2⁶³ − 1]."""
+    bad = [s for s in seeds if not 0 <= s <= MAX_SEED]
+    if bad:
+        raise ConfigError(f"{label} {bad[0]}: expected integers from 0 to 2**63 - 1")
+
+
 @dataclass(frozen=True)
 class Experiment:
     """A named study: tasks × methods × seeds, one budget, one preset plus overrides."""
@@ -213,8 +236,13 @@ class Experiment:
             {"perturb_amplitude"} if settings.perturb_amplitude is not None else set())
 
     def runs(self) -> list[RunSpec]:
-        """Expand into one RunSpec per (task, variant, method, seed), in that nesting order."""
+        """Expand into one RunSpec per (task, variant, method, seed), in that nesting order (ConfigError when
+        they would be more than :func:`max_runs`)."""
         from slackrl.train.envs import task_revision  # gymnasium's registry: only where runs are made
+        count = len(self.tasks) * max(len(self.variants), 1) * len(self.methods) * len(self.seeds)
+        if count > max_runs():
+            raise ConfigError(f"experiment '{self.name}' expands into {count} runs, more than the limit of"
+                              f" {max_runs()}: set {MAX_RUNS_VAR}=N to raise it")
         specs: list[RunSpec] = []
         variants = self.variants or {"": {}}
         for task, (variant, variant_overrides) in ((t, v) for t in self.tasks for v in variants.items()):
@@ -355,8 +383,7 @@ def parse_experiment(name: str, table: Any, source: str = "experiments.toml") ->
     tasks = tuple(resolve_task_name(t) for t in _list_of(table["tasks"], str, f"{where}tasks"))
     methods = tuple(check_method(m, where) for m in _list_of(table["methods"], str, f"{where}methods"))
     seeds = _list_of(table["seeds"], int, f"{where}seeds")
-    if any(s < 0 for s in seeds):
-        raise ConfigError(f"{where}seeds = {list(seeds)!r}: expected integers ≥ 0")
+    check_seeds(seeds, f"{where}seeds")
     budget = _budget_from(table, where, required=True)
     overrides = table.get("config", {})
     if not isinstance(overrides, dict):
@@ -506,8 +533,7 @@ def select_experiment(
     if tasks:
         if budget is None:
             raise ConfigError("ad-hoc training needs a budget: --steps N or --episodes N")
-        if any(s < 0 for s in seeds):
-            raise ConfigError(f"--seed {min(seeds)}: expected integers ≥ 0")
+        check_seeds(seeds, "--seed")
         experiment = Experiment(
             name=name or "adhoc",
             tasks=tuple(dict.fromkeys(resolve_task_name(t) for t in tasks)),

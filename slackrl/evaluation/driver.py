@@ -19,7 +19,7 @@ from slackrl.errors import ConfigError, DatabasePathError, SlackrlError
 from slackrl.evaluation.episodes import EvalRequest, batch_requests
 from slackrl.store.filesystem import check_local_database
 from slackrl.sweep.executors import connect_backend, make_executor
-from slackrl.experiments import baseline_config, config_hash
+from slackrl.experiments import baseline_config, check_seeds, config_hash
 from slackrl.records import Record, TaskFacts
 from slackrl.train.envs import task_conditions
 from slackrl.sweep.scheduler import default_workers, positive_option, resolve_device
@@ -258,6 +258,7 @@ def import_sb3(db: str, model: str | Path, task: str, seed: int, experiment: str
 
     if episodes is not None and episodes <= 0:
         raise ConfigError(f"--test-episodes {episodes}: expected a positive integer")
+    check_seeds([seed], "--seed")
     check_task(task)
     task = resolve_task_name(task)
     info = task_info(task)

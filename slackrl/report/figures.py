@@ -28,7 +28,20 @@ from matplotlib.ticker import FuncFormatter, MaxNLocator
 from slackrl.atomicfile import write_atomic
 from slackrl.report import data as rdata
 from slackrl.report.stats import Interval, min_max_normalize
-from slackrl.report.style import REFERENCE_COLOR, method_color, method_label
+from slackrl.report import style
+from slackrl.report.style import REFERENCE_COLOR, method_color
+
+
+def plain(text: str) -> str:
+    """``text`` shown as written, not read as mathtext: a task or method name from experiments.toml or the database
+    may hold '$' (``$\\frac{$`` would make matplotlib fail)."""
+    return str(text).replace("$", r"\$")
+
+
+def method_label(method: str) -> str:
+    """The method's display label (:func:`slackrl.report.style.method_label`) as plain text."""
+    return plain(style.method_label(method))
+
 
 STYLE: dict[str, object] = {
     "font.size": 9,
@@ -209,7 +222,7 @@ def curve_figure(data: rdata.ReportData, column: str, ylabel: str, x: str = "epi
         drawn: set[str] = set()
         for task, ax in axes.items():
             meta = data.meta[task]
-            ax.set_title(title(meta) if title else meta.label)
+            ax.set_title(title(meta) if title else plain(meta.label))
             grid, runs = rdata.curves(data.episodes, task, column, x=x, smooth=smooth)
             runs = {m: v for m, v in runs.items() if np.isfinite(v).any()}
             if not runs:
@@ -241,8 +254,8 @@ def log_pi_figure(data: rdata.ReportData, x: str = "episodes", smooth: int = 1) 
     actions ln π is the exact Σ_a π ln π of each state, −H(π(·|s))."""
     def title(meta: rdata.TaskMeta) -> str:
         if meta.act_dim is None:
-            return meta.label
-        return f"{meta.label}  (|A| = {meta.act_dim}{' actions' if meta.discrete else ''})"
+            return plain(meta.label)
+        return f"{plain(meta.label)}  (|A| = {meta.act_dim}{' actions' if meta.discrete else ''})"
 
     return curve_figure(data, "log_pi", "Episodic mean ln π", x=x, smooth=smooth, title=title,
                         lines=lambda meta: meta.log_pi_lines, line_label="ln π = −H*")
@@ -280,7 +293,7 @@ def score_figure(data: rdata.ReportData, scores: Mapping[str, Mapping[str, np.nd
         fig, axes = task_grid(data.tasks if tasks is None else tasks, data.meta)
         for task, ax in axes.items():
             meta = data.meta[task]
-            ax.set_title(title(meta) if title else meta.label)
+            ax.set_title(title(meta) if title else plain(meta.label))
             task_scores = scores.get(task, {})
             if not task_scores:
                 _empty(ax)
@@ -338,7 +351,7 @@ def plot_probability_of_improvement(ax: Axes, poi: Mapping[str, Interval], color
         ax.plot(iv.point, i, "o", color=color, markersize=4)
     ax.axvline(0.5, color=REFERENCE_COLOR, linestyle="--", linewidth=1.0)
     ax.set_yticks(range(len(names)))
-    ax.set_yticklabels(names)
+    ax.set_yticklabels([plain(name) for name in names])
     ax.set_ylim(-0.6, len(names) - 0.4)
     ax.invert_yaxis()
     ax.set_xlim(-0.02, 1.02)
@@ -362,7 +375,7 @@ def aggregate_figure(metrics: Mapping[str, Mapping[str, Interval]], poi: Mapping
                             width_ratios=[1] * len(panels) + [1.45] * extra)[0]
         for i, (ax, name) in enumerate(zip(axes, panels)):
             plot_intervals(ax, metrics[name], methods)
-            ax.set_title(f"IQM: {name}")
+            ax.set_title(f"IQM: {plain(name)}")
             ax.set_xlabel("Normalised score")
             ax.set_xlim(-0.02, 1.02)
             if i:

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import contextlib
 import datetime as dt
+import os
 import sqlite3
+import urllib.parse
 from pathlib import Path
 from typing import Iterator
 
@@ -75,15 +77,39 @@ def migrate(conn: sqlite3.Connection, label: str) -> None:
             conn.execute("INSERT INTO schema_migrations VALUES (?, ?, ?)", (number, name, now()))
 
 
+def read_only_uri(path: str) -> str:
+    """The ``file:`` URI that opens ``path`` read-only: the path percent-quoted ('#', '?' and '%' are part of a file
+    name, not of the URI), and ``immutable=1`` on a read-only filesystem, where SQLite could not create the WAL's
+    shared-memory file (nothing can change the database there)."""
+    absolute = os.path.abspath(path)
+    uri = f"file:{urllib.parse.quote(absolute)}?mode=ro"
+    try:
+        if os.statvfs(os.path.dirname(absolute)).f_flag & os.ST_RDONLY:
+            uri += "&immutable=1"
+    except OSError:
+        pass
+    return uri
+
+
+def _foreign(conn: sqlite3.Connection) -> bool:
+    """Whether the database holds tables but no slackrl schema (another application's database)."""
+    tables = {name for (name,) in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+    return bool(tables - {"sqlite_sequence"}) and "schema_migrations" not in tables
+
+
 def _open(path: str, label: str, readonly: bool) -> sqlite3.Connection:
     try:
-        if readonly:
-            conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=30, isolation_level=None)
+        if readonly and path != ":memory:":
+            conn = sqlite3.connect(read_only_uri(path), uri=True, timeout=30, isolation_level=None)
         else:
             conn = sqlite3.connect(path, timeout=30, isolation_level=None)
         conn.execute("PRAGMA foreign_keys = ON")
         conn.execute("PRAGMA busy_timeout = 30000")
         conn.execute("SELECT COUNT(*) FROM sqlite_master").fetchone()
+        if not readonly and _foreign(conn):
+            conn.close()
+            raise DatabasePathError(f"{label} is not a slackrl database (it has tables and no slackrl schema):"
+                                    " left unchanged; pass --db a slackrl database or a new file")
         if not readonly and path != ":memory:":
             conn.execute("PRAGMA journal_mode = WAL")
             conn.execute("PRAGMA synchronous = NORMAL")

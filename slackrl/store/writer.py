@@ -5,6 +5,7 @@ Only the driver process holds a StoreWriter; workers only emit :class:`~slackrl.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -119,28 +120,29 @@ class StoreWriter:
                 (experiment.name, experiment.description, config, stamp, stamp),
             )
             config_id = self._trained_config(experiment.name, experiment.config_hash, config, stamp)
+            earlier = [self._finished_under_earlier_defaults(spec) for spec in specs]
+            fresh = [spec for spec, old in zip(specs, earlier) if old is None]
+            self.conn.executemany(  # in bulk: a sweep of thousands of runs registers in one statement
+                "INSERT OR IGNORE INTO runs (experiment, task, method, seed, variant, config_hash, config,"
+                " package_version, git_revision, status, created_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, 'pending', ?)",
+                [(spec.experiment, spec.task, spec.method, spec.seed, spec.variant, spec.config_hash,
+                  json.dumps(spec.resolved(), sort_keys=True), __version__, git_revision(), stamp) for spec in fresh],
+            )
+            stored = {}
+            for name in {spec.experiment for spec in fresh}:
+                for run_id, *key, status, ckpt, ckpt_ep in self.conn.execute(
+                        "SELECT run_id, task, method, seed, config_hash, status, checkpoint_path, checkpoint_episode"
+                        " FROM runs WHERE experiment = ?", (name,)):
+                    stored[(name, *key)] = RunRow(run_id, None, status, ckpt, ckpt_ep)  # type: ignore[arg-type]
             rows = []
-            for spec in specs:
-                earlier = self._finished_under_earlier_defaults(spec)
-                if earlier is not None:
-                    self.conn.execute("INSERT OR IGNORE INTO experiment_config_runs (config_id, run_id) VALUES (?, ?)",
-                                      (config_id, earlier))
-                    rows.append(RunRow(earlier, spec, "finished", None, None))
+            for spec, old in zip(specs, earlier):
+                if old is not None:
+                    rows.append(RunRow(old, spec, "finished", None, None))
                     continue
-                self.conn.execute(
-                    "INSERT OR IGNORE INTO runs (experiment, task, method, seed, variant, config_hash, config,"
-                    " package_version, git_revision, status, created_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, 'pending', ?)",
-                    (spec.experiment, spec.task, spec.method, spec.seed, spec.variant, spec.config_hash,
-                     json.dumps(spec.resolved(), sort_keys=True), __version__, git_revision(), stamp),
-                )
-                run_id, status, ckpt, ckpt_ep = self.conn.execute(
-                    "SELECT run_id, status, checkpoint_path, checkpoint_episode FROM runs WHERE experiment = ? AND"
-                    " task = ? AND method = ? AND seed = ? AND config_hash = ?",
-                    (spec.experiment, spec.task, spec.method, spec.seed, spec.config_hash),
-                ).fetchone()
-                self.conn.execute("INSERT OR IGNORE INTO experiment_config_runs (config_id, run_id) VALUES (?, ?)",
-                                  (config_id, run_id))
-                rows.append(RunRow(run_id, spec, status, ckpt, ckpt_ep))
+                row = stored[(spec.experiment, spec.task, spec.method, spec.seed, spec.config_hash)]
+                rows.append(dataclasses.replace(row, spec=spec))
+            self.conn.executemany("INSERT OR IGNORE INTO experiment_config_runs (config_id, run_id) VALUES (?, ?)",
+                                  [(config_id, row.run_id) for row in rows])
             for task, facts in (task_facts or {}).items():
                 self.conn.execute("UPDATE runs SET act_dim = ?, simulator = ? WHERE task = ? AND act_dim IS NULL",
                                   (facts.act_dim, facts.simulator, task))

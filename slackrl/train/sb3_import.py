@@ -115,11 +115,13 @@ def _state_dict(obj: Any, name: str, label: str) -> dict[str, torch.Tensor]:
 def _json_data(raw: bytes, label: str) -> dict[str, Any]:
     try:
         data = json.loads(raw)
+        if not isinstance(data, dict):
+            raise SlackrlError(f"data of {label} is not a JSON object")
+        return _without_serialized(data)
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise SlackrlError(f"data of {label} is not JSON: {exc}") from None
-    if not isinstance(data, dict):
-        raise SlackrlError(f"data of {label} is not a JSON object")
-    return _without_serialized(data)
+    except RecursionError:
+        raise SlackrlError(f"data of {label} is nested too deeply to be a Stable-Baselines3 model's") from None
 
 
 def _without_serialized(value: Any) -> Any:
