@@ -7,6 +7,7 @@ config is stored with the run and hashed into its identity.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import os
@@ -92,7 +93,7 @@ class RunSpec:
             "method": self.method,
             "seed": self.seed,
             "budget": {"unit": self.budget.unit, "amount": self.budget.amount},
-            "train": _jsonable(dataclasses.asdict(self.config)),
+            "train": train_fields(self.config),
             "test": {"episodes": self.test_episodes, "perturb_p": self.perturb_p, "perturb_amplitude": self.perturb_amplitude,
                      "perturb_squash": self.perturb_squash or self.config.squash, **conditions},
         }
@@ -125,7 +126,8 @@ class RunSpec:
         if resolved["train"]["precision"] == "auto":
             forms += [{**form, "train": {**form["train"], "precision": "fp32"}} for form in forms]
         hashes = dict.fromkeys(config_hash(form) for form in forms)
-        return tuple(h for h in hashes if h != self.config_hash)
+        own = config_hash(resolved)
+        return tuple(h for h in hashes if h != own)
 
     def baseline_config(self) -> dict[str, Any] | None:
         """The resolved config of the baseline run this run's test conditions are compared with (see
@@ -165,6 +167,17 @@ def revision_entry(task_revision: int) -> dict[str, int]:
 
 def _jsonable(values: dict[str, Any]) -> dict[str, Any]:
     return {k: list(v) if isinstance(v, tuple) else v for k, v in values.items()}
+
+
+def train_fields(config: TrainConfig) -> dict[str, Any]:
+    """The config's fields as a new JSON-ready dict (runs of one experiment share a few configs: each is converted
+    once, which keeps registering thousands of runs fast)."""
+    return json.loads(_train_json(config))
+
+
+@functools.lru_cache(maxsize=256)
+def _train_json(config: TrainConfig) -> str:
+    return json.dumps(_jsonable(dataclasses.asdict(config)))
 
 
 @dataclass(frozen=True)

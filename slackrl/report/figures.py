@@ -382,7 +382,7 @@ def aggregate_figure(metrics: Mapping[str, Mapping[str, Interval]], poi: Mapping
                 ax.set_yticklabels([])
         if poi:
             colors = {k: method_color(m) for k, m in (poi_methods or {}).items()}
-            plot_probability_of_improvement(axes[-1], poi, colors).set_title(poi_label)
+            plot_probability_of_improvement(axes[-1], poi, colors).set_title(plain(poi_label))
     return fig
 
 
