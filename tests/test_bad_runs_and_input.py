@@ -4,7 +4,6 @@ before stays."""
 from __future__ import annotations
 
 import datetime as dt
-import json
 import math
 import os
 import signal
@@ -21,7 +20,7 @@ from slackrl import artifacts
 from slackrl.cli import app
 from slackrl.config import build_config, parse_set_option
 from slackrl.errors import ConfigError, SlackrlError
-from slackrl.evaluation.driver import run_eval, unusable_as_failed
+from slackrl.evaluation.driver import unusable_as_failed
 from slackrl.experiments import Budget, Experiment, parse_experiment
 from slackrl.records import Record, TaskFacts
 from slackrl.store import StoreWriter, connect, open_existing

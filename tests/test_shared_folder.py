@@ -121,7 +121,7 @@ def test_a_fifo_or_a_device_named_like_a_marker_does_not_hang_train(results, pla
 def test_a_full_disk_during_a_checkpoint_write_says_so_and_names_the_file(results, monkeypatch):
     """A file that accepts 4096 bytes and then reports ENOSPC, as a full disk does: torch.save alone turns that into
     a RuntimeError about stream positions."""
-    import slackrl.atomicfile as atomicfile
+    from slackrl import atomicfile
 
     class FullDisk:
         def __init__(self, fh):
