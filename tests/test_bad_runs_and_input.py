@@ -192,7 +192,8 @@ def test_a_run_whose_driver_is_gone_is_not_running(tmp_path):
 
 @pytest.mark.slow
 def test_sigterm_marks_the_runs_interrupted_and_exits_143(tmp_path):
-    """SIGTERM to the driver alone, as `timeout` sends it, while its run is held at a known step."""
+    """SIGTERM to the driver, as `timeout`, Slurm's scancel and its time limit send it, while its run is held at a
+    known step."""
     config = write_config(tmp_path / "exp.toml", "term", [GATED_TASK], ["sac"], [0], 4, 1)
     db = tmp_path / "term.db"
     gate = tmp_path / "gate"

@@ -208,3 +208,23 @@ def test_a_figure_replaces_a_link_at_its_name(results, victim):
     (path,) = figures.save(fig, results / "fig2_returns", ["png"])
     assert intact(victim)
     assert not path.is_symlink() and path.read_bytes().startswith(b"\x89PNG")
+
+
+def test_a_policy_arriving_for_a_linked_policies_folder_fails_its_run(results, victim):
+    """The writer refuses the planted folder for that run alone: the run is failed with the reason, nothing is
+    written through the link, and the batch's other records are stored."""
+    db = str(results / "slackrl.db")
+    conn = connect(db)
+    writer = StoreWriter(conn, file_prefix="slackrl-", results_dir=results)
+    experiment = Experiment("e", ("Pendulum-v1",), ("sac",), (0,), Budget("episodes", 2))
+    (row,) = writer.register(experiment, experiment.runs(), {"Pendulum-v1": TaskFacts(1, "Other")})
+    (results / "policies").symlink_to(victim.parent, target_is_directory=True)
+    writer.write([Record("started", row.run_id, {}),
+                  Record("episode", row.run_id, {"episode": 0, "env_step": 200, "episode_return": -1.5,
+                                                   "length": 200, "wall_time": 0.5}),
+                  Record("finished", row.run_id, {"policy": b"policy"})])
+    status, error = writer.outcome(row.run_id)
+    (episodes,) = conn.execute("SELECT COUNT(*) FROM episodes").fetchone()
+    conn.close()
+    assert status == "failed" and "is a symbolic link" in error and episodes == 1
+    assert sorted(victim.parent.iterdir()) == [victim] and intact(victim)

@@ -21,7 +21,7 @@ from typing import Callable, Iterable, Mapping, Sequence
 from slackrl import __version__
 from slackrl.artifacts import owned_by_run, policy_path, run_checkpoints
 from slackrl.atomicfile import write_atomic
-from slackrl.errors import SlackrlWarning
+from slackrl.errors import SlackrlError, SlackrlWarning
 from slackrl.experiments import Experiment, RunSpec, config_hash
 from slackrl.records import Record, TaskFacts
 from slackrl.store.db import atomic, now
@@ -372,7 +372,7 @@ class StoreWriter:
             if not isinstance(data, bytes):
                 raise TypeError(f"policy is a {type(data).__name__}, not bytes")
             write_atomic(path, data)
-        except (OSError, TypeError) as exc:
+        except (OSError, TypeError, SlackrlError) as exc:  # SlackrlError: a policies/ folder planted as a link
             self._on_failed(Record("failed", record.run_id, {
                 "error": f"trained, but its policy could not be written to {path}: {getattr(exc, 'strerror', None) or exc}"}))
             return None
