@@ -207,7 +207,8 @@ class TaskSettings:
     overrides: Mapping[str, Any] = field(default_factory=dict)
     perturb_squash: str | None = None
     test_conditions: tuple[str, ...] = ()
-    """Names of the task's declared test conditions to run (checked against the task when training starts)."""
+    """Names of the task's declared test conditions to run (checked against the task when training starts); none
+    listed: every condition the task declares."""
 
 
 MAX_SEED = 2**63 - 1
@@ -268,7 +269,7 @@ class Experiment:
     def runs(self) -> list[RunSpec]:
         """Expand into one RunSpec per (task, variant, method, seed), in that nesting order (ConfigError when
         they would be more than :func:`max_runs`)."""
-        from slackrl.train.envs import task_revision  # gymnasium's registry: only where runs are made
+        from slackrl.train.envs import task_conditions, task_revision  # gymnasium's registry: where runs are made
         count = len(self.tasks) * max(len(self.variants), 1) * len(self.methods) * len(self.seeds)
         if count > max_runs():
             raise ConfigError(f"experiment '{self.name}' expands into {count} runs, more than the limit of"
@@ -297,7 +298,7 @@ class Experiment:
                             if settings.perturb_amplitude is not None
                             else self.perturb_amplitude,
                             perturb_squash=settings.perturb_squash or self.perturb_squash,
-                            test_conditions=settings.test_conditions,
+                            test_conditions=settings.test_conditions or tuple(task_conditions(task)),
                             task_revision=revision,
                         )
                     )

@@ -20,12 +20,27 @@ What this simulation chooses where the paper is silent:
   torque loop of an SEA); the delivered (spring) torque is the effort. Motor temperature: first order,
   dT/dt = (c τ² − (T − 25 °C)) / 120 s, c = 40 K at half the torque limit; it starts 0–10 K above ambient and does
   not act back on the dynamics.
+- Sensor noise (revision 2), the cost of high gains: the task-space impedance, computed at 50 Hz, reads the joint
+  angles and velocities through noise, n_q ~ N(0, 0.002² rad²) and n_q̇ ~ N(0, 0.6² rad²/s²) per joint, drawn anew
+  each control period from the episode's own noise stream (seeded at reset, the same under any schedule) and held
+  for it (an SEA's output angle is its motor encoder less the measured spring
+  deflection; its velocity that angle differentiated, far noisier). Through the spring and damper the noise becomes
+  the chatter torque −Jᵀ (k_p ⊙ J n_q + k_d ⊙ J n_q̇) (:func:`chatter_torque`), which the 10 ms torque lag passes
+  into the effort and the motor heat: it grows with both gains, mostly with k_d. Stiffness without damping, on the
+  other hand, rings (k_p = 100 with k_d ≤ 1 loses the target), so k_p is bought with k_d. The velocity SD is set by
+  one number of Table I: the Fixed impedance's effort, 2.7 N m without noise, becomes 3.4 N m (the paper's 3.47).
+  The 2 ms joint servo's own low gains (below) are left noise-free, the reward and observation read the true state,
+  and the heat does not derate the torque limits (its 120 s time constant is six episodes long). With it the best
+  constant impedance is interior (k_p = 85, k_d = 2; k_d clearly, k_p within noise of 100) and an error-scaled
+  schedule beats it
+  (:mod:`slackrl.tasks.schedules`, docs/impedance.md).
 - Gas spring: a constant 220 N between a point 5 cm below the shoulder axis and one 10 cm along the upper arm
   (about 6 N m of lift at the initial pose); the controller subtracts a constant 4.5 N m for it, so the arm is
   over-compensated by a pose-dependent torque (as the paper notes of its robot).
 - Controller, run by the actuators every 2 ms: τ = K_q (q_tar − q) + D_q (q̇_tar − q̇) + τ_ff, with
   K_q = (4, 5, 2.6, 1, 0.2) N m/rad and D_q = (0.1, 0.13, 0.07, 0.02, 0.005) N m s/rad (low enough that the
-  Fixed test exceeds the threshold on about 5 % of its steps, as on the paper's robot); the feed-forward τ_ff =
+  Fixed test exceeded the threshold on about 5 % of its steps at revision 1, as on the paper's robot; about 10 %
+  with revision 2's noise, not retuned); the feed-forward τ_ff =
   gravity of the payload-free arm − gas-spring offset + Jᵀ (k_p ⊙ (p_tar − p_obs) + k_d ⊙ (ṗ_tar − ṗ_obs)),
   updated every 20 ms. The targets of a control period are those of its end; the reward compares them with the
   end-effector at that time.
@@ -58,6 +73,7 @@ import mujoco
 import numpy as np
 
 from slackrl.conditions import TestCondition
+from slackrl.revisions import TASK_REVISIONS
 from slackrl.tasks.arm import JOINTS, PAYLOAD, SHOULDER, ArmKinematics, GasSpring, arm_xml, joint_centre
 from slackrl.tasks.trajectory import INTERACTION_PATTERNS, ScriptedHuman, SineTrajectory
 
@@ -81,6 +97,12 @@ THERMAL_RISE = 40.0
 TARGET_LAG = 0.25
 """Seconds of the first-order lag with which the Interaction test's target follows the end-effector."""
 PAYLOAD_RADIUS = 0.03
+ANGLE_NOISE = 0.002
+"""rad (SD) of the joint angles the 50 Hz impedance loop reads: an SEA's output angle is its motor encoder less the
+measured spring deflection, and the deflection sensor's noise passes into it."""
+VELOCITY_NOISE = 0.6
+"""rad/s (SD) of the joint velocities the impedance loop reads: the output angle differentiated, hence far noisier
+than the angle itself. Chosen so that the Fixed impedance's effort, 2.7 N m without it, is the paper's 3.5 N m."""
 
 OBS_LAYOUT = {
     "angle": slice(0, 5), "velocity": slice(5, 10), "effort": slice(10, 15), "temperature": slice(15, 20),
@@ -103,6 +125,14 @@ def apply_action(k_p: np.ndarray, k_d: np.ndarray, action: np.ndarray) -> tuple[
     k_p = np.clip(k_p + a[:3] * STEP_FRACTION * KP_MAX, 0.0, KP_MAX)
     k_d = np.clip(k_d + a[3:] * STEP_FRACTION * KD_MAX, 0.0, KD_MAX)
     return k_p, k_d
+
+
+def chatter_torque(jac: np.ndarray, k_p: np.ndarray, k_d: np.ndarray, angle_noise: np.ndarray,
+                   velocity_noise: np.ndarray) -> np.ndarray:
+    """The joint torques that the sensor noise adds through the task-space impedance: −Jᵀ (k_p ⊙ J n_q + k_d ⊙ J n_q̇)
+    for joint-angle noise n_q and velocity noise n_q̇ (the spring reads p(q + n_q) ≈ p(q) + J n_q, the damper
+    J (q̇ + n_q̇)). It grows with both gains: the cost of a stiff, strongly damped impedance on a noisy arm."""
+    return -jac.T @ (k_p * (jac @ angle_noise) + k_d * (jac @ velocity_noise))
 
 
 def build_model(payload_mass: float = 0.0) -> mujoco.MjModel:
@@ -133,8 +163,9 @@ class VariableImpedanceEnv(gym.Env):
                                      " patterns; the target follows it", {"interaction": True},
                                      episodes=len(INTERACTION_PATTERNS)),
     }
-    revision = 1
-    """1: positions observed relative to p_ini in threshold units (0, the first release's: in metres)."""
+    revision = TASK_REVISIONS["VariableImpedance-v0"]
+    """2: the impedance loop reads noisy joint angles and velocities (:func:`chatter_torque`); 1: positions observed
+    relative to p_ini in threshold units; 0, the first release's: in metres."""
     episode_metrics = ("tracking_error", "exceedance", "effort")
     trace_signals = TRACE_SIGNALS
 
@@ -180,9 +211,10 @@ class VariableImpedanceEnv(gym.Env):
             self.human = None
             self.trajectory = SineTrajectory.sample(rng, self.p_ini)
         self._resets += 1
+        self._noise = np.random.default_rng(rng.integers(2**63))  # its own stream: the same for any schedule
         self.p_tar, self.v_tar = self.p_ini.copy(), np.zeros(3)
         self.q_tar, self.qd_tar = self.centre.copy(), np.zeros(len(JOINTS))
-        self._feedforward = self._feed_forward()
+        self._feedforward = self._feed_forward(noisy=False)
         self.data.act[:] = np.clip(self._command(), -self.torque_limit, self.torque_limit)  # the servo was holding
         mujoco.mj_forward(self.model, self.data)
         self.effort = self.data.act.copy()
@@ -230,13 +262,18 @@ class VariableImpedanceEnv(gym.Env):
         self.q_tar = self.kinematics.inverse(self.p_tar, self.q_tar)
         self.qd_tar = self.kinematics.joint_velocity(self.q_tar, self.v_tar)
 
-    def _feed_forward(self) -> np.ndarray:
-        """Gravity compensation − gas-spring offset + the task-space impedance Jᵀ F, from the measured state;
-        also the human's joint torques (``_external``) for the Interaction test."""
+    def _feed_forward(self, noisy: bool = True) -> np.ndarray:
+        """Gravity compensation − gas-spring offset + the task-space impedance Jᵀ F, from the measured state (the
+        true one plus this period's sensor noise, :func:`chatter_torque`, unless not ``noisy``); also the human's
+        joint torques (``_external``) for the Interaction test."""
         q, qd = self.data.qpos.copy(), self.data.qvel.copy()
         p_obs, jac = self.kinematics.position_and_jacobian(q)
         force = self.k_p * (self.p_tar - p_obs) + self.k_d * (self.v_tar - jac @ qd)
         tau = self.kinematics.gravity(q) + jac.T @ force
+        if noisy:
+            noise = self._noise.standard_normal(2 * len(JOINTS))
+            tau += chatter_torque(jac, self.k_p, self.k_d, ANGLE_NOISE * noise[:len(JOINTS)],
+                                  VELOCITY_NOISE * noise[len(JOINTS):])
         tau[SHOULDER] -= GAS_SPRING_OFFSET
         self._external = np.zeros(len(JOINTS))
         if self.human is not None:
