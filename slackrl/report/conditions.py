@@ -14,6 +14,7 @@ from typing import Mapping, Sequence
 import numpy as np
 import pandas as pd
 
+from slackrl.atomicfile import write_atomic
 from slackrl.conditions import BASELINE_METHOD, STANDARD_KINDS
 from slackrl.report.data import method_order
 from slackrl.revisions import TASK_REVISIONS
@@ -204,10 +205,10 @@ def revision_note(runs: pd.DataFrame, current: Mapping[str, int] = TASK_REVISION
 def write(out: Path, frame: pd.DataFrame, experiment: str, revisions: str = "") -> list[Path]:
     """table1.csv (numbers, with the bold flags) and table1.md (with ``revisions``, :func:`revision_note`)."""
     csv = out / "table1.csv"
-    frame.to_csv(csv, index=False)
+    write_atomic(csv, frame.to_csv(index=False).encode("utf-8"), folder_named=True)
     md = out / "table1.md"
     note = f"{NOTE} {revisions}".strip()
-    md.write_text(f"# Table I: {experiment}\n\n{note}\n\n{markdown(frame)}", encoding="utf-8")
+    write_atomic(md, f"# Table I: {experiment}\n\n{note}\n\n{markdown(frame)}".encode("utf-8"), folder_named=True)
     return [csv, md]
 
 
