@@ -185,6 +185,13 @@ def _mean(values: np.ndarray) -> float:
 
 
 # ------------------------------------------------------------------ the claims
+def comparison_claim(key: str, text: str, data: rdata.ReportData, scores: pd.DataFrame, slack_higher: bool,
+                     note: str, tasks: Sequence[str] | None = None) -> Claim:
+    """A claim that slack's per-run score is higher (or lower) than SAC's on each task (default: every task)."""
+    rows = [compare(data.meta[t].label, by_method(scores, t), slack_higher) for t in (tasks or data.tasks)]
+    return Claim(key, text, rows, note)
+
+
 def claim_a(data: rdata.ReportData) -> Claim:
     """SAC's final ln π within ±0.1 |A| of ln π = −H* (= |A| for H* = −|A|), by an equivalence test."""
     claim = Claim("a", "SAC's mean ln π sticks to the line its temperature tuning pins it at, ln π = −H* = |A| (the "
@@ -211,40 +218,32 @@ def claim_a(data: rdata.ReportData) -> Claim:
 
 
 def claim_b_lower(data: rdata.ReportData) -> Claim:
-    claim = Claim("b1", "the slack method's mean ln π is clearly lower than SAC's")
-    final = episode_scores(data, "log_pi", 0.1, _mean)
-    claim.rows = [compare(data.meta[t].label, by_method(final, t), slack_higher=False) for t in data.tasks]
-    claim.note = "Final ln π as in (a)."
-    return claim
+    return comparison_claim("b1", "the slack method's mean ln π is clearly lower than SAC's", data,
+                            episode_scores(data, "log_pi", 0.1, _mean), False, "Final ln π as in (a).")
 
 
 def claim_b_fluctuates(data: rdata.ReportData) -> Claim:
-    claim = Claim("b2", "the slack method's ln π fluctuates more than SAC's")
-    spread = episode_scores(data, "log_pi", 0.5, residual_sd)
-    claim.rows = [compare(data.meta[t].label, by_method(spread, t), slack_higher=True) for t in data.tasks]
-    claim.note = ("A run's fluctuation: the sd of its episodic ln π around their centred moving median (11 episodes) "
-                  "over the second half of its episodes, so that a trend (ln π still drifting) does not count as "
-                  "fluctuation.")
-    return claim
+    return comparison_claim(
+        "b2", "the slack method's ln π fluctuates more than SAC's", data,
+        episode_scores(data, "log_pi", 0.5, residual_sd), True,
+        "A run's fluctuation: the sd of its episodic ln π around their centred moving median (11 episodes) over the "
+        "second half of its episodes, so that a trend (ln π still drifting) does not count as fluctuation.")
 
 
 def claim_c(data: rdata.ReportData) -> Claim:
-    claim = Claim("c", "the slack method's test action norm is smaller on every task")
-    scores = rdata.run_test_scores(data.tests, "deterministic", "action_norm")
-    claim.rows = [compare(data.meta[t].label, by_method(scores, t), slack_higher=False) for t in data.tasks]
-    claim.note = "A run's score: the median over its deterministic test episodes of the mean ‖a‖₂/√|A|."
-    return claim
+    return comparison_claim(
+        "c", "the slack method's test action norm is smaller on every task", data,
+        rdata.run_test_scores(data.tests, "deterministic", "action_norm"), False,
+        "A run's score: the median over its deterministic test episodes of the mean ‖a‖₂/√|A|.")
 
 
 def claim_d(data: rdata.ReportData) -> Claim:
-    claim = Claim("d", "deterministic test returns: the slack method better or comparable, except on HalfCheetahM")
-    scores = rdata.run_test_scores(data.tests, "deterministic")
-    claim.rows = [compare(data.meta[t].label, by_method(scores, t), slack_higher=True)
-                  for t in data.tasks if data.meta[t].label != "HalfCheetahM"]
-    claim.note = ("A run's score: the median return of its deterministic test episodes. The paper's direction is "
-                  "slack at least SAC's; 'comparable' in the paper's words covers *no sign* too. HalfCheetahM, the "
-                  "paper's exception, is left out.")
-    return claim
+    return comparison_claim(
+        "d", "deterministic test returns: the slack method better or comparable, except on HalfCheetahM", data,
+        rdata.run_test_scores(data.tests, "deterministic"), True,
+        "A run's score: the median return of its deterministic test episodes. The paper's direction is slack at "
+        "least SAC's; 'comparable' in the paper's words covers *no sign* too. HalfCheetahM, the paper's exception, "
+        "is left out.", [t for t in data.tasks if data.meta[t].label != "HalfCheetahM"])
 
 
 def claim_d_worst(data: rdata.ReportData) -> Claim:
@@ -268,20 +267,16 @@ def claim_d_worst(data: rdata.ReportData) -> Claim:
 
 
 def claim_e(data: rdata.ReportData) -> Claim:
-    claim = Claim("e1", "perturbed tests: the slack method outperforms SAC")
-    scores = rdata.run_test_scores(data.tests, "perturbed")
-    claim.rows = [compare(data.meta[t].label, by_method(scores, t), slack_higher=True) for t in data.tasks]
-    claim.note = "A run's score: the median return of its perturbed test episodes."
-    return claim
+    return comparison_claim("e1", "perturbed tests: the slack method outperforms SAC", data,
+                            rdata.run_test_scores(data.tests, "perturbed"), True,
+                            "A run's score: the median return of its perturbed test episodes.")
 
 
 def claim_e_drop(data: rdata.ReportData) -> Claim:
-    claim = Claim("e2", "perturbed tests: SAC suffers the larger degradation")
-    drops = rdata.perturbation_drops(data.tests)
-    claim.rows = [compare(data.meta[t].label, by_method(drops, t), slack_higher=True) for t in data.tasks]
-    claim.note = ("A run's drop: its perturbed test score minus its deterministic one (medians of the test episodes' "
-                  "returns; below 0: the perturbation costs return); less negative is less degradation.")
-    return claim
+    return comparison_claim(
+        "e2", "perturbed tests: SAC suffers the larger degradation", data, rdata.perturbation_drops(data.tests), True,
+        "A run's drop: its perturbed test score minus its deterministic one (medians of the test episodes' returns; "
+        "below 0: the perturbation costs return); less negative is less degradation.")
 
 
 FLOOR = 0.1
@@ -334,7 +329,7 @@ def claim_g(data: rdata.ReportData) -> Claim:
     for task in data.tasks:
         label = data.meta[task].label
         if label in TRAINING_DIRECTIONS:
-            claim.rows.append(compare(label, by_method(final, task), slack_higher=TRAINING_DIRECTIONS[label]))
+            claim.rows.append(compare(label, by_method(final, task), TRAINING_DIRECTIONS[label]))
     claim.note = ("A run's score: its mean training return (sampled actions) over its last 10 % of episodes. Tasks "
                   "without a stated direction are left out.")
     return claim

@@ -14,7 +14,6 @@ import datetime as dt
 import json
 import math
 import os
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -23,6 +22,7 @@ import numpy as np
 import pandas as pd
 
 from slackrl import __version__
+from slackrl.atomicfile import write_atomic
 from slackrl.experiments import Experiment, load_experiments
 from slackrl.export import export_tables, read_tables
 from slackrl.report import build_report, statistic_frames
@@ -118,11 +118,11 @@ def ship_data(db: str | Path, data: rdata.ReportData, folder: str | Path) -> lis
         if name == "runs":
             frame = frame.drop(columns=["checkpoint_path", "checkpoint_episode", "policy_path"])
         path = folder / f"{name}.csv"
-        frame.to_csv(path, index=False)
+        write_atomic(path, frame.to_csv(index=False).encode("utf-8"), folder_named=True)
         written.append(path)
     path = folder / EXPERIMENT_FILE
-    path.write_text(json.dumps({"name": data.experiment, "description": data.description, "config": data.config},
-                               indent=1, sort_keys=True) + "\n", encoding="utf-8")
+    definition = {"name": data.experiment, "description": data.description, "config": data.config}
+    write_atomic(path, (json.dumps(definition, indent=1, sort_keys=True) + "\n").encode("utf-8"), folder_named=True)
     return [*written, path]
 
 
@@ -333,7 +333,7 @@ def write_reproduction(db: str | Path, experiment: str = "paper-tiny", out: str 
         source = result.out_dir / f"{name}.png"
         if source.is_file():
             target = docs / f"reproduction-{name}.png"
-            shutil.copyfile(source, target)
+            write_atomic(target, source.read_bytes(), folder_named=True)
             figures.append(target)
     config_path = Path(config) if config is not None else _default_config()
     known = load_experiments(config_path)
@@ -343,7 +343,7 @@ def write_reproduction(db: str | Path, experiment: str = "paper-tiny", out: str 
                         str(db), out.resolve().parent, data_dir.resolve())
     page = render(data, inputs)
     kept = kept_block(out)
-    out.write_text(page + ("\n" + kept if kept else ""), encoding="utf-8")
+    write_atomic(out, (page + ("\n" + kept if kept else "")).encode("utf-8"), folder_named=True)
     return out
 
 
@@ -371,7 +371,7 @@ def write_kept_block(page: str | Path, body: str) -> Path:
     old = kept_block(path)
     block = f"{KEPT_BEGIN}\n{body.strip()}\n{KEPT_END}\n"
     text = text.replace(old, block) if old else text.rstrip() + "\n\n" + block
-    path.write_text(text, encoding="utf-8")
+    write_atomic(path, text.encode("utf-8"), folder_named=True)
     return path
 
 
