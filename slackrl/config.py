@@ -24,6 +24,7 @@ Squash = Literal["tanh", "squareplus"]
 TargetUpdateKind = Literal["polyak", "tsoft", "at-soft", "cat-soft"]
 SlackSwitch = Literal["error", "delta"]
 Precision = Literal["auto", "fp32", "bf16"]
+Compile = Literal["off", "on", "auto"]
 PresetName = Literal["sb3", "paper"]
 
 
@@ -100,6 +101,10 @@ class TrainConfig:
     """'auto' (bf16 where bf16 matmuls are native and fast — a bf16-capable GPU, an AMX/AVX512-BF16 CPU — else fp32;
     the run records what it resolved to), 'fp32', or 'bf16' matmuls (as autocast does them, from bf16 copies of the
     float32 master weights, made once per weight change; losses and optimiser state stay float32)."""
+    compile: Compile = "off"
+    """'on': the update's losses under torch.compile (fused kernels; CUDA graphs on a GPU; the first update compiles,
+    cached on disk under the run storage folder); 'off': eager; 'auto': on where it measured faster (a GPU; a CPU with
+    a C++ compiler for the paper preset's RMSNorm/L2C2 update), off elsewhere. The run records what it resolved to."""
     checkpoint_every: int = 50
     """Save a resumable checkpoint every this many episodes of a member (0 disables)."""
 

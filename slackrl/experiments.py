@@ -46,13 +46,14 @@ class Release(NamedTuple):
 
 
 FIELDS_ADDED_AT_DEFAULTS: tuple[Release, ...] = (
+    Release({"compile": "off"}, {}),
     Release({"target_entropy_fraction": 0.5, "catsoft_sigma2_init": 1e-2}, {},
             changed_when={"target_update": ("at-soft", "cat-soft")}),
     Release({"catsoft_consolidation": 1.0, "l2c2": False, "l2c2_sigma": 1.0, "l2c2_lambda_max": 1.0, "l2c2_lambda_min": 0.1,
              "l2c2_critic_scale": 0.1}, {"perturb_squash": "tanh"}),
 )
-"""Each earlier release of slackrl, newest first. Newest: discrete actions' target_entropy_fraction (Box runs, the only
-ones before, never read it) and AT-soft's/CAT-soft's catsoft_sigma2_init, whose rule started σ² at the first
+"""Each earlier release of slackrl, newest first. Newest: ``compile`` (every update was eager). Before that: discrete
+actions' target_entropy_fraction (Box runs, the only ones before, never read it) and AT-soft's/CAT-soft's catsoft_sigma2_init, whose rule started σ² at the first
 deviation then (so those two target rules' runs of that release are not this release's). Before that: L2C2's fields,
 CAT-soft's consolidation (it only acts with target_update = 'cat-soft') and the tests' perturb_squash (tanh noise
 before)."""

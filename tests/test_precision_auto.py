@@ -124,7 +124,7 @@ def test_a_run_registered_by_the_previous_release_is_found_again():
     spec = Experiment("e", ("Pendulum-v1",), ("sac",), (0,), Budget("steps", 10)).runs()[0]
     old = spec.resolved()
     for name in ("catsoft_consolidation", "l2c2", "l2c2_sigma", "l2c2_lambda_max", "l2c2_lambda_min", "l2c2_critic_scale",
-                 "target_entropy_fraction", "catsoft_sigma2_init"):  # the last two came later still
+                 "target_entropy_fraction", "catsoft_sigma2_init", "compile"):  # the last three came later still
         del old["train"][name]
     del old["test"]["perturb_squash"]
     old["train"]["precision"] = "fp32"
@@ -148,7 +148,7 @@ def test_an_at_soft_run_of_the_release_before_catsoft_sigma2_init_is_not_adopted
 
     def previous_release_hash(spec):
         old = spec.resolved()
-        for name in ("target_entropy_fraction", "catsoft_sigma2_init"):
+        for name in ("target_entropy_fraction", "catsoft_sigma2_init", "compile"):
             del old["train"][name]
         return config_hash(old)
 

@@ -145,31 +145,37 @@ class DiscreteLearner(Learner):
             out[m] = self.uniform_rngs[m].integers(self.act_dim)
         return out
 
-    def update(self, batch: Batch, active: np.ndarray) -> UpdateStats:
-        """One gradient step of critics, actor, temperature (and Δ) and targets for the active members."""
-        cfg = self.config
-        masked_sum, step_mask = self._member_masks(active)
-        obs, act, rew, next_obs, term = batch
-        alpha = self.temperature.alpha()
+    def _update_draws(self, active: np.ndarray, batch: int) -> tuple[torch.Tensor, ...]:
+        """The update's random numbers: L2C2's u (when on); the exact sums over actions need no others."""
+        return () if self.l2c2 is None else (self.l2c2.draw(self.update_gens, active, batch, self.obs_dim, self.device),)
 
+    def critic_loss(self, batch: Batch, alpha: torch.Tensor,
+                    draws: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+        """Per-member critic loss (M,) with the no-gradient TD target; L2C2's weights λ(u) and neighbours s̄ (or None)."""
+        obs, act, rew, next_obs, term = batch
         # Critic target: y = r + γ (1 − terminated) Σ_a π(a|s') [min_i Q̄_i(s', a) − α ln π(a|s')].
         with torch.no_grad():
             next_log_probs = self.actor.log_probs(next_obs)
             next_q = self.critic_target(next_obs).min(dim=1).values
             next_probs = next_log_probs.exp()
-            y = td_target(rew, term, (next_probs * next_q).sum(-1), expected_log_pi(next_log_probs), alpha, cfg.gamma)
+            y = td_target(rew, term, (next_probs * next_q).sum(-1), expected_log_pi(next_log_probs), alpha,
+                          self.config.gamma)
+        l2c2_weight = obs_bar = None
         if self.l2c2 is None:
             q = stored_action_values(self.critic(obs), act)
         else:  # L2C2: the critics (and below the policy) at s and at s̄ between s and s', in one pass each
-            l2c2_weight, obs_bar = self._l2c2_neighbours(active, obs, next_obs)
+            l2c2_weight, obs_bar = self.l2c2.weight(draws[0]), self.l2c2.neighbours(obs, next_obs, draws[0])
             both = stored_action_values(self.critic(torch.cat([obs, obs_bar], 1)), torch.cat([act, act], 1))
             q, q_bar = both.chunk(2, dim=-1)
         critic_loss = (0.5 * (q - y[:, None]).pow(2)).mean(-1).sum(1)
         if self.l2c2 is not None:
             critic_loss = critic_loss + self.l2c2.critic_penalty(l2c2_weight, q, q_bar)
-        self._step(self.critic_opt, masked_sum(critic_loss), step_mask)
+        return critic_loss, l2c2_weight, obs_bar
 
-        # Actor: Σ_a π(a|s) [α ln π(a|s) − min_i Q_i(s, a)] with the updated critics, which get no gradient.
+    def actor_loss(self, obs: torch.Tensor, obs_bar: torch.Tensor | None, l2c2_weight: torch.Tensor | None,
+                   alpha: torch.Tensor, draws: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Σ_a π(a|s) [α ln π(a|s) − min_i Q_i(s, a)] per member with the updated critics, which get no gradient (plus
+        L2C2's penalty), and the exact Σ_a π ln π (M, B) of each state, what the temperature step reads."""
         if self.l2c2 is None:
             log_probs = self.actor.log_probs(obs)
         else:
@@ -179,10 +185,4 @@ class DiscreteLearner(Learner):
         loss = actor_loss(log_probs, q_pi, alpha)
         if self.l2c2 is not None:
             loss = loss + self.l2c2.categorical_policy_penalty(l2c2_weight, log_probs, log_probs_bar)
-        self._step(self.actor_opt, masked_sum(loss), step_mask)
-
-        # Temperature (eq. 8 or 10) and Δ (eq. 12) on the exact Σ_a π ln π of each state; then the targets.
-        log_pi = expected_log_pi(log_probs.detach())
-        temp = self._temperature_and_targets(obs, log_pi, masked_sum, step_mask)
-        return UpdateStats(critic_loss.detach(), loss.detach(), temp.alpha_loss.detach(), temp.delta_loss,
-                           temp.delta, log_pi.mean(-1))
+        return loss, expected_log_pi(log_probs.detach())

@@ -14,6 +14,7 @@ from torch import nn
 
 from slackrl.config import TrainConfig
 from slackrl.algo.buffer import Batch
+from slackrl.algo.compiled import compile_function, mark_step, resolve_compile
 from slackrl.algo.l2c2 import L2C2
 from slackrl.algo.nets import Actor, TwinCritic, member_draws, member_generators, set_compute_dtype
 from slackrl.algo.optim.base import BatchedOptimizer
@@ -132,6 +133,9 @@ class Learner:
         self.l2c2 = (L2C2(config.l2c2_sigma, config.l2c2_lambda_max, config.l2c2_lambda_min, config.l2c2_critic_scale)
                      if config.l2c2 else None)
         self.obs_dim = obs_dim
+        self.compile = resolve_compile(config.compile, self.device, config)
+        """What ``config.compile`` resolved to on this device: 'on' or 'off'."""
+        self._critic_loss, self._actor_loss, self._temperature_losses = self._loss_functions()
         gen_device = self.device if self.device.type != "mps" else torch.device("cpu")
         self.rollout_gens = self._device_gens(seeds, STREAM_ROLLOUT, gen_device)
         self.update_gens = self._device_gens(seeds, STREAM_UPDATE, gen_device)
@@ -143,6 +147,13 @@ class Learner:
         cfg, M = self.config, self.members
         return (Actor(M, obs_dim, act_dim, cfg.hidden, cfg.norm, squash, cfg.log_std_min, cfg.log_std_max),
                 TwinCritic(M, obs_dim, act_dim, cfg.hidden, cfg.norm), TwinCritic(M, obs_dim, act_dim, cfg.hidden, cfg.norm))
+
+    def _loss_functions(self) -> tuple[Callable, Callable, Callable]:
+        """The critic, actor and temperature loss functions of :meth:`update`: compiled when ``compile`` is on."""
+        functions = (self.critic_loss, self.actor_loss, self.temperature.losses)
+        if self.compile == "off":
+            return functions
+        return tuple(compile_function(fn, self.device) for fn in functions)  # type: ignore[return-value]
 
     @property
     def action_width(self) -> int:
@@ -177,28 +188,61 @@ class Learner:
 
         Returns per-member losses (M,) and mean Δ, detached, without synchronising with the device.
         """
-        cfg = self.config
+        if self.compile == "on":
+            mark_step(self.device)
         masked_sum, step_mask = self._member_masks(active)
-        obs, act, rew, next_obs, term = batch
         alpha = self.temperature.alpha()
+        draws = self._update_draws(active, batch.obs.shape[1])
+        critic_loss, l2c2_weight, obs_bar = self._critic_loss(batch, alpha, draws)
+        self._step(self.critic_opt, masked_sum(critic_loss), step_mask)
+        actor_loss, log_pi = self._without_critic_gradients(self._actor_loss, batch.obs, obs_bar, l2c2_weight, alpha,
+                                                            draws)
+        self._step(self.actor_opt, masked_sum(actor_loss), step_mask, inputs=self.actor_opt.param_groups[0]["params"])
+        temp = self._temperature_and_targets(batch.obs, log_pi.detach(), masked_sum, step_mask)
+        return UpdateStats(critic_loss.detach(), actor_loss.detach(), temp.alpha_loss.detach(), temp.delta_loss,
+                           temp.delta, log_pi.detach().mean(-1))
 
+    def _update_draws(self, active: np.ndarray, batch: int) -> tuple[torch.Tensor, ...]:
+        """The update's random numbers, in the order the update consumes them from each member's update stream:
+        ε for a' ~ π(·|s'), L2C2's u (when on), ε for a ~ π(·|s)."""
+        next_noise = self._noise(self.update_gens, active, batch)
+        u = () if self.l2c2 is None else (self.l2c2.draw(self.update_gens, active, batch, self.obs_dim, self.device),)
+        return (next_noise, *u, self._noise(self.update_gens, active, batch))
+
+    def _without_critic_gradients(self, fn: Callable, *args):
+        """``fn(*args)`` with the critics' parameters not requiring gradients (the actor's loss reads the critics, but
+        its step moves the actor only; a compiled backward would otherwise compute the critics' gradients too)."""
+        self.critic.requires_grad_(False)
+        try:
+            return fn(*args)
+        finally:
+            self.critic.requires_grad_(True)
+
+    def critic_loss(self, batch: Batch, alpha: torch.Tensor,
+                    draws: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+        """Per-member critic loss (M,) with the no-gradient TD target; L2C2's weights λ(u) and neighbours s̄ (or None)."""
+        obs, act, rew, next_obs, term = batch
         # Critic target (eq. 5): y = r + γ (1 − terminated) (min_i Q̄_i(s', a') − α ln π(a'|s')).
         with torch.no_grad():
-            next_act, next_log_pi = self.actor.sample(next_obs, self._noise(self.update_gens, active, cfg.batch_size))
+            next_act, next_log_pi = self.actor.sample(next_obs, draws[0])
             next_q = self.critic_target(next_obs, next_act).min(dim=1).values
-            y = td_target(rew, term, next_q, next_log_pi, alpha, cfg.gamma)
+            y = td_target(rew, term, next_q, next_log_pi, alpha, self.config.gamma)
+        l2c2_weight = obs_bar = None
         if self.l2c2 is None:
             q = self.critic(obs, act)
         else:  # L2C2: the critics (and below the policy) at s and at s̄ between s and s', in one pass each
-            l2c2_weight, obs_bar = self._l2c2_neighbours(active, obs, next_obs)
+            l2c2_weight, obs_bar = self.l2c2.weight(draws[1]), self.l2c2.neighbours(obs, next_obs, draws[1])
             q, q_bar = self.critic(torch.cat([obs, obs_bar], 1), torch.cat([act, act], 1)).chunk(2, dim=-1)
         critic_loss = (0.5 * (q - y[:, None]).pow(2)).mean(-1).sum(1)
         if self.l2c2 is not None:
             critic_loss = critic_loss + self.l2c2.critic_penalty(l2c2_weight, q, q_bar)
-        self._step(self.critic_opt, masked_sum(critic_loss), step_mask)
+        return critic_loss, l2c2_weight, obs_bar
 
-        # Actor (eq. 6): mean(α ln π(a|s) − min_i Q_i(s, a)), a reparameterised; no gradient into the critics.
-        noise = self._noise(self.update_gens, active, cfg.batch_size)
+    def actor_loss(self, obs: torch.Tensor, obs_bar: torch.Tensor | None, l2c2_weight: torch.Tensor | None,
+                   alpha: torch.Tensor, draws: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Eq. (6) per member, mean(α ln π(a|s) − min_i Q_i(s, a)) with a reparameterised (plus L2C2's policy
+        penalty), and ln π (M, B) of the fresh samples."""
+        noise = draws[-1]
         if self.l2c2 is None:
             new_act, log_pi = self.actor.sample(obs, noise)
         else:
@@ -208,12 +252,7 @@ class Learner:
         actor_loss = (alpha[:, None] * log_pi - q_pi).mean(-1)
         if self.l2c2 is not None:
             actor_loss = actor_loss + self.l2c2.policy_penalty(l2c2_weight, mean[0], log_std[0], mean[1], log_std[1])
-        self._step(self.actor_opt, masked_sum(actor_loss), step_mask, inputs=self.actor_opt.param_groups[0]["params"])
-
-        # Temperature (eq. 8 or 10) and, for slack members, Δ (eq. 12); then the targets.
-        temp = self._temperature_and_targets(obs, log_pi.detach(), masked_sum, step_mask)
-        return UpdateStats(critic_loss.detach(), actor_loss.detach(), temp.alpha_loss.detach(), temp.delta_loss,
-                           temp.delta, log_pi.detach().mean(-1))
+        return actor_loss, log_pi
 
     def _member_masks(self, active: np.ndarray) -> tuple[Callable[[torch.Tensor], torch.Tensor], torch.Tensor | None]:
         """The sum over the active members of a per-member (M,) loss, and the optimisers' member mask (None when
@@ -233,18 +272,12 @@ class Learner:
         loss.backward(inputs=inputs)
         optimizer.step(active=step_mask)
 
-    def _l2c2_neighbours(self, active: np.ndarray, obs: torch.Tensor,
-                         next_obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """L2C2's weights λ(u) (M, B) and neighbours s̄ = s + (s' − s) ⊙ u of the batch, u from the update streams."""
-        u = self.l2c2.draw(self.update_gens, active, obs.shape[1], self.obs_dim, self.device)
-        return self.l2c2.weight(u), self.l2c2.neighbours(obs, next_obs, u)
-
     def _temperature_and_targets(self, obs: torch.Tensor, log_pi: torch.Tensor,
                                  masked_sum: Callable[[torch.Tensor], torch.Tensor],
                                  step_mask: torch.Tensor | None) -> TemperatureLosses:
         """The temperature step (eq. 8 or 10; for slack members also Δ, eq. 12) on the detached ln π of the batch,
         then the target networks' update."""
-        temp = self.temperature.losses(obs, log_pi)
+        temp = self._temperature_losses(obs, log_pi)
         self._step(self.temperature_opt, masked_sum(temp.objective), step_mask)
         self.target_update.update(active=step_mask)
         return temp

@@ -1,0 +1,63 @@
+"""The update's loss functions under ``torch.compile`` (``compile = "on"``), and what ``"auto"`` means per device.
+
+Compiled: the critic loss (with its no-gradient TD target), the actor loss and the temperature/Δ losses, each one
+graph, forward and backward (AOTAutograd), with the random draws made outside so each member's streams move as in
+the eager update. The optimiser steps and the target update stay eager (their per-member kernels, masks and
+version bumps are not traceable as they are). ``torch._dynamo`` is imported here, and only when something is compiled:
+it costs ~70 MB of resident memory per process.
+"""
+
+from __future__ import annotations
+
+import shutil
+from typing import Callable, TypeVar
+
+import torch
+
+from slackrl.config import TrainConfig
+
+F = TypeVar("F", bound=Callable)
+
+COMPILE_CHOICES = ("off", "on", "auto")
+
+
+def elementwise_heavy(config: TrainConfig) -> bool:
+    """Whether the update's element-wise work (RMSNorm, AdaTerm, a robust target rule, L2C2) is what fusion saves:
+    the paper preset's shape of update, not the sb3 one's (matmuls and one fused Adam kernel)."""
+    return config.norm == "rmsnorm" or config.l2c2
+
+
+def has_cpu_compiler() -> bool:
+    """Whether inductor can build CPU kernels here (it needs a C++ compiler on the PATH)."""
+    return any(shutil.which(name) for name in ("g++", "c++", "clang++"))
+
+
+def resolve_compile(requested: str, device: torch.device | str, config: TrainConfig) -> str:
+    """'on' or 'off': what ``requested`` ('auto', 'on' or 'off') means for ``config`` on ``device``.
+
+    'auto' is 'on' on a CUDA device (where each eager kernel launch costs more than its arithmetic), and on a CPU
+    with a C++ compiler for an element-wise heavy config (:func:`elementwise_heavy`); 'off' elsewhere, including the
+    sb3 preset on a CPU, whose update is matmul-bound (BENCHMARKS.md has the measurements)."""
+    if requested not in COMPILE_CHOICES:
+        raise ValueError(f"compile {requested!r}: expected 'off', 'on' or 'auto'")
+    if requested != "auto":
+        return requested
+    device = torch.device(device)
+    if device.type == "cuda":
+        return "on"
+    return "on" if device.type == "cpu" and has_cpu_compiler() and elementwise_heavy(config) else "off"
+
+
+def compile_function(fn: F, device: torch.device) -> F:
+    """``fn`` under torch.compile: one graph (``fullgraph``, a graph break is an error), static shapes, and on CUDA
+    CUDA graphs of the compiled kernels (``mode="reduce-overhead"``)."""
+    import torch._dynamo  # noqa: F401  (deferred on purpose: see the module docstring)
+
+    mode = "reduce-overhead" if device.type == "cuda" else "default"
+    return torch.compile(fn, fullgraph=True, dynamic=False, mode=mode)
+
+
+def mark_step(device: torch.device) -> None:
+    """Tell CUDA graphs that a new update begins (the previous update's outputs have been read)."""
+    if device.type == "cuda":
+        torch.compiler.cudagraph_mark_step_begin()
