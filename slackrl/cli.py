@@ -210,8 +210,9 @@ def train(
     backend: Backend = typer.Option(Backend.local, "--backend", help="local (process pool) or ray."),
     workers: Optional[int] = typer.Option(None, "--workers", "-w", help="Worker processes (default: cores on CPU, GPUs on CUDA)."),
     group_size: Optional[int] = typer.Option(None, "--group-size", "-g", help="Members per batched group (default 6 on CPU, 24 on GPU)."),
+    threads: Optional[int] = typer.Option(None, "--threads", help="torch threads per worker (default: the CPUs this process may use — affinity mask, cgroup quota, Slurm — shared among the workers)."),
     address: Optional[str] = typer.Option(None, "--address", help="Ray cluster address ('auto' or host:port); none starts a local Ray."),
-    storage: Optional[str] = typer.Option(None, "--storage", help="Folder for checkpoints, one every node mounts on a cluster (default: the database's folder)."),
+    storage: Optional[str] = typer.Option(None, "--storage", help="Folder for checkpoints and the compile cache, one every node mounts on a cluster (default: the database's folder)."),
     allow_network_db: bool = NETWORK_DB_OPTION,
     keep_checkpoints: bool = typer.Option(False, "--keep-checkpoints", help="Keep checkpoints of finished runs."),
     retry_failed: bool = typer.Option(False, "--retry-failed", help="Train failed runs again (from their checkpoint if it exists)."),
@@ -219,18 +220,23 @@ def train(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ) -> None:
     """Train an experiment's runs (default: the 'demo' experiment), skipping finished ones."""
+    from slackrl.train.runtime import prefer_passive_waits
+
+    prefer_passive_waits()  # before torch loads (the imports below load it)
     from slackrl.experiments import select_experiment
     from slackrl.progress import SweepProgress
     from slackrl.sweep.scheduler import SweepOptions, run_experiment
 
     def body() -> int:
+        if threads is not None and threads <= 0:
+            raise ConfigError(f"--threads {threads}: expected a positive integer")
         chosen = select_experiment(
             config_path(config), experiment, task, method, seed, steps, episodes, set_, preset.value if preset else None
         )
         options = SweepOptions(backend.value, workers, group_size, device.value, address, results_dir=results_dir_for(db),
                                keep_checkpoints=keep_checkpoints, retry_failed=retry_failed,
                                file_prefix=file_prefix_for(db), storage=storage,
-                               allow_network_db=allow_network_db)
+                               allow_network_db=allow_network_db, threads=threads)
         live = None
         if tensorboard is not None:
             from slackrl.tensorboard import LiveTensorBoard
@@ -248,7 +254,8 @@ def train(
                     live.update(records)
 
             try:
-                summary = run_experiment(chosen, db, options, on_records=on_records, on_plan=on_plan)
+                summary = run_experiment(chosen, db, options, on_records=on_records, on_plan=on_plan,
+                                         on_layout=lambda line: console.print(line, highlight=False))
             finally:
                 if live:
                     live.close()

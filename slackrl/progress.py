@@ -50,6 +50,8 @@ class SweepProgress:
             if record.kind == "started":
                 start = record.payload.get("resumed_from_episode") or 0
                 self.done[record.run_id] = record.payload.get("env_steps", 0) if row.spec.budget.unit == "steps" else start
+                if record.payload.get("compile") == "on":  # its group compiles before its first step
+                    self.progress.update(self.bar, latest=f"compiling · {row.spec.task} {row.spec.method}/s{row.spec.seed}")
             elif record.kind == "episode":
                 self.episodes += 1
                 p = record.payload

@@ -23,7 +23,7 @@ class Record:
     """One event of one run, applied to the database by the single writer. ``kind`` is one of
 
     - ``started``: a trainer took the run (payload: ``resumed_from_episode``, ``checkpoint`` it resumed from,
-      ``precision`` the run's config resolved to on the trainer's device,
+      ``precision`` and ``compile`` ('on' | 'off') the run's config resolved to on the trainer's device,
       ``node`` it runs on: the Ray node id under Ray, the host name otherwise);
     - ``episode``: one training episode's row (env_step, episode_return, length, log_pi, action_norm, alpha,
       delta, the mean losses, wall_time);

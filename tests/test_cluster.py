@@ -308,11 +308,13 @@ def test_a_job_no_node_can_take_is_refused_instead_of_waiting_forever():
 
 def test_a_ray_job_asks_for_one_cpu_whatever_this_machine_has(monkeypatch):
     from slackrl.sweep.scheduler import worker_threads
+    from slackrl.train import runtime
 
-    monkeypatch.setattr(os, "cpu_count", lambda: 64)
-    assert worker_threads("ray", 1, "cpu") == 1  # the cluster's nodes are not this machine
-    assert worker_threads("local", 4, "cpu") == 16 and worker_threads("local", 100, "cpu") == 1
-    assert worker_threads("local", 1, "cuda") == 1
+    monkeypatch.setattr(runtime, "usable_cpus", lambda: runtime.CpuAllowance(64, "core count"))
+    assert worker_threads("ray", 1, "cpu")[0] == 1  # the cluster's nodes are not this machine
+    assert worker_threads("local", 4, "cpu")[0] == 16 and worker_threads("local", 100, "cpu")[0] == 1
+    assert worker_threads("local", 1, "cuda")[0] == 1
+    assert worker_threads("ray", 1, "cpu", override=3) == (3, "1 worker(s) × 3 torch thread(s) (--threads 3)")
 
 
 def test_a_new_sweep_removes_the_markers_of_dead_drivers_of_this_host_only(tmp_path):

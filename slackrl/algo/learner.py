@@ -202,6 +202,22 @@ class Learner:
         return UpdateStats(critic_loss.detach(), actor_loss.detach(), temp.alpha_loss.detach(), temp.delta_loss,
                            temp.delta, log_pi.detach().mean(-1))
 
+    def compile_now(self, batch: Batch) -> None:
+        """Compile the update's loss functions (``compile`` on) on ``batch`` without changing anything: their
+        gradients are computed and dropped, no random stream moves, no optimiser steps. A no-op when off."""
+        if self.compile == "off":
+            return
+        alpha = self.temperature.alpha()
+        draws = self._update_draws(np.zeros(self.members, dtype=bool), batch.obs.shape[1])  # no member: zeros, no draw
+        critic_loss, l2c2_weight, obs_bar = self._critic_loss(batch, alpha, draws)
+        critic_loss.sum().backward()
+        actor_loss, log_pi = self._without_critic_gradients(self._actor_loss, batch.obs, obs_bar, l2c2_weight, alpha,
+                                                            draws)
+        actor_loss.sum().backward(inputs=self.actor_opt.param_groups[0]["params"])
+        self._temperature_losses(batch.obs, log_pi.detach()).objective.sum().backward()
+        for optimizer in (self.critic_opt, self.actor_opt, self.temperature_opt):
+            optimizer.zero_grad(set_to_none=True)
+
     def _update_draws(self, active: np.ndarray, batch: int) -> tuple[torch.Tensor, ...]:
         """The update's random numbers, in the order the update consumes them from each member's update stream:
         ε for a' ~ π(·|s'), L2C2's u (when on), ε for a ~ π(·|s)."""

@@ -71,14 +71,14 @@ def runs(db: str | Path | sqlite3.Connection, experiment: str | None = None, lat
     act_dim and simulator (the task's |A| and 'MuJoCo' | 'PyBullet' | 'MinAtar' | 'Other'; missing for runs registered
     before slackrl recorded them), action_space ('box' | 'discrete'; missing for runs registered before slackrl knew
     discrete actions, all of them Box), precision ('fp32' | 'bf16': what the config's precision resolved to when it
-    trained), origin ('trained', or 'imported' for a baseline tested with `slackrl eval --import-sb3`) and node (where
+    trained), compile ('on' | 'off': whether its update was compiled; missing for runs trained before), origin ('trained', or 'imported' for a baseline tested with `slackrl eval --import-sb3`) and node (where
     the run trained last: a Ray node id, or a host name off Ray)."""
     where, params = _where(db, experiment, latest_only, config_hash)
     frame = _query(
         db,
         f"SELECT r.run_id, r.experiment, r.task, r.method, r.seed, r.status, r.config, r.started_at, r.finished_at,"
         f" r.error, r.variant, r.config_hash, r.checkpoint_path, r.checkpoint_episode, r.policy_path, r.package_version,"
-        f" r.git_revision, r.act_dim, r.simulator, r.action_space, r.precision, r.origin, r.node FROM runs r{where}"
+        f" r.git_revision, r.act_dim, r.simulator, r.action_space, r.precision, r.compile, r.origin, r.node FROM runs r{where}"
         " ORDER BY r.run_id",
         params,
     )

@@ -284,4 +284,6 @@ def add_test_conditions(conn: sqlite3.Connection) -> None:
 MIGRATIONS.append((9, "named test conditions as test kinds; per-episode test metrics and per-step test traces",
                    add_test_conditions))
 
+MIGRATIONS.append((10, "whether each run's update was compiled", "ALTER TABLE runs ADD COLUMN compile TEXT"))
+
 LATEST_VERSION = MIGRATIONS[-1][0]

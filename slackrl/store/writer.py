@@ -329,8 +329,10 @@ class StoreWriter:
                 self._unlink_after_commit.append((record.run_id, old))
         self.conn.execute(
             "UPDATE runs SET status = 'running', started_at = COALESCE(started_at, ?), heartbeat_at = ?,"
-            " error = NULL, precision = COALESCE(?, precision), node = COALESCE(?, node) WHERE run_id = ?",
-            (now(), now(), record.payload.get("precision"), record.payload.get("node"), record.run_id),
+            " error = NULL, precision = COALESCE(?, precision), compile = COALESCE(?, compile), node = COALESCE(?, node)"
+            " WHERE run_id = ?",
+            (now(), now(), record.payload.get("precision"), record.payload.get("compile"), record.payload.get("node"),
+             record.run_id),
         )
 
     def _on_episode(self, record: Record) -> None:

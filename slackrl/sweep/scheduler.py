@@ -34,6 +34,7 @@ from slackrl.store.filesystem import check_local_database
 from slackrl.store.heartbeat import Heartbeat
 from slackrl.store.writer import RunRow, owner_id
 from slackrl.algo.temperature import check_delta_bar
+from slackrl.train.runtime import thread_plan, usable_cpus
 from slackrl.train.trainer import GroupSpec, MemberSpec
 
 DEVICES = ("cpu", "cuda", "auto")
@@ -57,18 +58,19 @@ def default_group_size(device: str) -> int:
 
 
 def default_workers(device: str) -> int:
-    """Worker processes: one per core on CPU, one per GPU otherwise."""
+    """Worker processes: one per usable CPU (affinity mask, cgroup quota, Slurm) on CPU, one per GPU otherwise."""
     if device.startswith("cuda"):
         return max(torch.cuda.device_count(), 1)
-    return max(os.cpu_count() or 1, 1)
+    return usable_cpus().cpus
 
 
-def worker_threads(backend: str, workers: int, device: str) -> int:
-    """torch threads per job: this machine's cores shared among the local workers; one on a GPU, and one on Ray,
-    whose nodes are not this machine (a job asks Ray for as many CPUs as it has threads)."""
-    if backend == "ray" or device.startswith("cuda"):
-        return 1
-    return max((os.cpu_count() or 1) // workers, 1)
+def worker_threads(backend: str, workers: int, device: str, override: int | None = None) -> tuple[int, str]:
+    """torch threads per job and why (:func:`~slackrl.train.runtime.thread_plan`): ``override`` (``--threads``), else
+    the CPUs this process may use shared among the local workers; one on a GPU, and one on Ray, whose nodes are not
+    this machine (a job asks Ray for as many CPUs as it has threads)."""
+    if override is None and (backend == "ray" or device.startswith("cuda")):
+        return 1, f"{workers} worker(s) × 1 torch thread ({'Ray' if backend == 'ray' else device})"
+    return thread_plan(workers, override)
 
 
 def validate_experiment(experiment: Experiment) -> dict[str, TaskFacts]:
@@ -174,6 +176,7 @@ class SweepOptions:
     retry_failed: bool = False
     storage: str | None = None  # checkpoints go to its checkpoints/ (every node mounts it); None: results_dir
     allow_network_db: bool = False  # a database on NFS and the like is refused unless this is set
+    threads: int | None = None  # torch threads per worker (--threads); None: the usable CPUs shared among workers
 
 
 @dataclass
@@ -227,8 +230,10 @@ def run_experiment(
     options: SweepOptions,
     on_records: Callable[[list[Record]], None] | None = None,
     on_plan: Callable[[list[RunRow]], None] | None = None,
+    on_layout: Callable[[str], None] | None = None,
 ) -> SweepSummary:
-    """Train every unfinished run of ``experiment``; records are written to ``db_path`` as they arrive."""
+    """Train every unfinished run of ``experiment``; records are written to ``db_path`` as they arrive.
+    ``on_layout`` hears how the work is laid out (workers × torch threads, and what set the thread count)."""
     task_facts = validate_experiment(experiment)
     device = resolve_device(options.device)
     check_local_database(db_path, options.allow_network_db)
@@ -256,7 +261,9 @@ def run_experiment(
         if workers <= 0:
             raise ConfigError(f"--workers {workers}: expected a positive integer")
         workers = min(workers, max(len(groups), 1))
-        threads = worker_threads(options.backend, workers, device)
+        threads, layout = worker_threads(options.backend, workers, device, options.threads)
+        if on_layout:
+            on_layout(layout)
         executor = make_executor(options.backend, workers, device, threads, options.address)
 
         def write(records: list[Record]) -> None:

@@ -1,7 +1,8 @@
-"""Process-level settings for training: the allocator, subnormal floats and the thread count.
+"""Process-level settings for training: the allocator, subnormal floats, the thread count and the compile cache.
 
-Pool workers apply all three as they start (:func:`prepare_worker_process`); training in someone else's
-process flushes subnormals only for the duration of the run (:func:`subnormals_flushed`).
+Pool workers apply the first three as they start (:func:`prepare_worker_process`); training in someone else's
+process flushes subnormals only for the duration of the run (:func:`subnormals_flushed`). The thread count comes
+from the CPUs this process may use (:func:`usable_cpus`), not from the machine's core count.
 """
 
 from __future__ import annotations
@@ -9,11 +10,15 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import ctypes.util
+import math
+import os
 import sys
-from typing import Iterator
+from pathlib import Path
+from typing import Iterator, NamedTuple
 
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc mallopt parameters (malloc.h)
 _tuned = False
+_cache_set_here: str | None = None
 
 
 def keep_freed_memory() -> bool:
@@ -89,3 +94,80 @@ def prepare_worker_process(threads: int = 0) -> None:
         import torch
 
         torch.set_num_threads(threads)
+
+
+class CpuAllowance(NamedTuple):
+    """How many CPUs this process may keep busy, and what set that number."""
+
+    cpus: int
+    limited_by: str
+    """'affinity mask', 'cgroup CPU quota', 'Slurm allocation' or 'core count'."""
+
+
+def cgroup_cpu_quota(root: Path = Path("/sys/fs/cgroup")) -> float | None:
+    """CPUs' worth of time the cgroup quota allows (cgroup v2 ``cpu.max``, v1 ``cpu.cfs_quota_us``), None when
+    unlimited or unreadable."""
+    try:
+        quota, period = (root / "cpu.max").read_text().split()[:2]
+        return None if quota == "max" else int(quota) / int(period)
+    except (OSError, ValueError):
+        pass
+    try:
+        quota = int((root / "cpu" / "cpu.cfs_quota_us").read_text())
+        period = int((root / "cpu" / "cpu.cfs_period_us").read_text())
+        return None if quota <= 0 or period <= 0 else quota / period
+    except (OSError, ValueError):
+        return None
+
+
+def slurm_cpus(environ: dict | None = None) -> int | None:
+    """The CPUs Slurm gave this task (``SLURM_CPUS_PER_TASK``), None outside Slurm or when unset."""
+    value = (os.environ if environ is None else environ).get("SLURM_CPUS_PER_TASK", "")
+    return int(value) if value.isdigit() and int(value) > 0 else None
+
+
+def usable_cpus(cgroup_root: Path = Path("/sys/fs/cgroup"), environ: dict | None = None) -> CpuAllowance:
+    """The fewest CPUs that any of the affinity mask, the cgroup's CPU quota (rounded down, at least 1) and Slurm's
+    allocation leave this process; the core count when none limits it."""
+    found = [CpuAllowance(max(os.cpu_count() or 1, 1), "core count")]
+    if hasattr(os, "sched_getaffinity"):
+        found.append(CpuAllowance(len(os.sched_getaffinity(0)), "affinity mask"))
+    quota = cgroup_cpu_quota(cgroup_root)
+    if quota is not None:
+        found.append(CpuAllowance(max(math.floor(quota), 1), "cgroup CPU quota"))
+    slurm = slurm_cpus(environ)
+    if slurm is not None:
+        found.append(CpuAllowance(slurm, "Slurm allocation"))
+    return min(found, key=lambda a: a.cpus)
+
+
+def use_compile_cache(storage: str | Path) -> Path:
+    """Keep torch.compile's artefacts (inductor's kernels and graphs) in ``<storage>/compile-cache``, so that another
+    worker of the sweep, or the run resumed, loads them instead of compiling again; a TORCHINDUCTOR_CACHE_DIR set
+    by the user wins. Returns the folder in use."""
+    global _cache_set_here
+    if os.environ.get("TORCHINDUCTOR_CACHE_DIR") in (None, _cache_set_here):
+        _cache_set_here = os.environ["TORCHINDUCTOR_CACHE_DIR"] = str(Path(storage).absolute() / "compile-cache")
+    return Path(os.environ["TORCHINDUCTOR_CACHE_DIR"])
+
+
+def thread_plan(workers: int, override: int | None = None, allowance: CpuAllowance | None = None) -> tuple[int, str]:
+    """torch threads per worker process and the line that says why: ``override`` (``--threads``) when given, else
+    the usable CPUs (:func:`usable_cpus`) shared among ``workers``, at least one each."""
+    if override is not None:
+        return override, f"{workers} worker(s) × {override} torch thread(s) (--threads {override})"
+    allowance = allowance or usable_cpus()
+    threads = max(allowance.cpus // max(workers, 1), 1)
+    return threads, (f"{workers} worker(s) × {threads} torch thread(s): {allowance.cpus} usable CPU(s), set by the"
+                     f" {allowance.limited_by}")
+
+
+def prefer_passive_waits() -> bool:
+    """Let torch's OpenMP threads sleep rather than spin while they wait for work (OMP_WAIT_POLICY=PASSIVE), unless
+    the user chose a policy. A spinning thread takes a core that another process needs: on a loaded 2-core machine a
+    2-thread CartPole update measured 148-400 ms spinning and 53 ms passive (BENCHMARKS.md). OpenMP reads the
+    variable once, when torch loads: this must run before torch is imported, and then holds for every process
+    started from this one. Returns whether passive waits are in effect."""
+    if "OMP_WAIT_POLICY" not in os.environ and "torch" not in sys.modules:
+        os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
+    return os.environ.get("OMP_WAIT_POLICY", "").upper() == "PASSIVE"

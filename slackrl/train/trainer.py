@@ -31,7 +31,7 @@ from slackrl.train.policy import policy_blob
 from slackrl.train.tensorfile import tensor_bytes
 from slackrl.errors import SlackrlError
 from slackrl.records import Record, Sink
-from slackrl.train.runtime import keep_freed_memory, subnormals_flushed
+from slackrl.train.runtime import keep_freed_memory, subnormals_flushed, use_compile_cache
 
 STAT_NAMES = ("critic_loss", "actor_loss", "alpha_loss", "delta_loss", "delta")
 """The update statistics averaged over each episode into its record."""
@@ -114,6 +114,8 @@ class GroupTrainer:
         learner = DiscreteLearner if self.info.discrete else Learner  # picked by the task's action space
         self.learner = learner(self.cfg, self.info.obs_dim, self.info.act_dim, [m.seed for m in members],
                                [m.method for m in members], device)
+        if self.learner.compile == "on":
+            use_compile_cache(spec.storage)
         capacity = buffer_capacity(self.cfg, spec.budget, self.info.max_episode_steps)
         self.buffer = ReplayBuffer(self.M, capacity, self.info.obs_dim, self.learner.action_width, self.learner.device)
         self.progress = [Progress() for _ in members]
@@ -137,6 +139,9 @@ class GroupTrainer:
                 self._start_member(j, member)
             except SlackrlError as exc:  # a corrupt checkpoint fails that member only
                 self._fail(j, str(exc))
+        if self.active.any():  # compiling now, while the display says so (the 'started' records name compile)
+            self.learner.compile_now(self.buffer.sample(self.cfg.batch_size, self.learner.replay_rngs,
+                                                        np.zeros(self.M, dtype=bool)))
 
     # ----------------------------------------------------------------- setup
     def _start_member(self, j: int, member: MemberSpec) -> None:
@@ -164,6 +169,7 @@ class GroupTrainer:
                                                          "checkpoint": checkpoint,
                                                          "env_steps": self.progress[j].env_steps,
                                                          "precision": self.learner.precision,
+                                                         "compile": self.learner.compile,
                                                          "node": socket.gethostname()}))
         if self._done(j):
             self._finish(j)
