@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: install demo test test-fast reproduce bench bench-precision bench-impedance clean-results
+.PHONY: install demo test test-fast reproduce bench bench-gpu bench-precision bench-impedance clean-results
 
 install: $(STAMP) ## create .venv (if missing) and install slackrl with its dev extras (torch pinned by constraints.txt)
 
@@ -41,6 +41,9 @@ reproduce: install ## train, test and report 'paper-tiny' (about 90 min on 2 cor
 bench: install ## throughput benchmark against Stable-Baselines3, 3 rounds (~20 min on 2 cores, ~41 with --isa avx2; appends to BENCHMARKS.md); options in BENCH_ARGS, e.g. BENCH_ARGS="--isa avx2"
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[bench]"
 	$(BIN)/python benchmarks/throughput.py $(BENCH_ARGS)
+
+bench-gpu: install ## on a CUDA machine (under 8 min): a 2-member Hopper train/eval/report on the GPU, then a 24-member update eager, compiled and with CUDA graphs (ms and kernel launches per update; appends to BENCHMARKS.md); options in BENCH_ARGS
+	$(BIN)/python benchmarks/gpu.py $(BENCH_ARGS)
 
 bench-precision: install ## bf16 against fp32 learning on the 'precision' experiment (~35 min on 2 cores; appends to BENCHMARKS.md)
 	$(BIN)/python benchmarks/precision.py

@@ -193,7 +193,26 @@ def slackrl_sweep(args: argparse.Namespace, preset: str, precision: str, members
     if device.startswith("cuda"):
         result["gpu"] = {"name": torch.cuda.get_device_name(), "max_allocated": torch.cuda.max_memory_allocated(),
                          "buffer_bytes": group_bytes}
+    from slackrl.algo.compiled import resolve_compile
+
+    result["compile"] = resolve_compile(config.compile, device, config)
+    result["auto_compile"] = resolve_compile("auto", device, config)  # what compile = "auto" picks for this config
     return result
+
+
+def busy_process() -> subprocess.Popen:
+    """A competing CPU-bound process (a pure-Python loop, as another user's job would be), until killed."""
+    return subprocess.Popen([sys.executable, "-c", "while True: pass"])
+
+
+def slackrl_beside_busy(args: argparse.Namespace) -> dict:
+    """One member, sb3 preset, while :func:`busy_process` competes for the cores."""
+    spinner = busy_process()
+    try:
+        return slackrl_sweep(args, "sb3", "fp32", 1, "cpu") | {"competing": "1 busy process"}
+    finally:
+        spinner.kill()
+        spinner.wait()
 
 
 @dataclass(frozen=True)
@@ -223,6 +242,15 @@ CASES: dict[str, Case] = {
                                 lambda a: slackrl_sweep(a, "paper", "fp32", a.members, "cpu"), "slackrl-sweep"),
     "slackrl-sweep-bf16": Case("slackrl {members}-member sweep, bf16",
                                lambda a: slackrl_sweep(a, "sb3", "bf16", a.members, "cpu"), "sb3-best", "bf16"),
+    "slackrl-m1-compiled": Case("slackrl, M = 1, compiled",
+                                lambda a: slackrl_sweep(a, "sb3", "fp32", 1, "cpu", {"compile": "on"}), "slackrl-m1"),
+    "slackrl-m1-paper-compiled": Case("slackrl, M = 1, paper preset, compiled",
+                                      lambda a: slackrl_sweep(a, "paper", "fp32", 1, "cpu", {"compile": "on"}),
+                                      "slackrl-m1-paper"),
+    "slackrl-sweep-paper-compiled": Case("slackrl {members}-member sweep, paper preset, fp32, compiled",
+                                         lambda a: slackrl_sweep(a, "paper", "fp32", a.members, "cpu",
+                                                                 {"compile": "on"}), "slackrl-sweep-paper"),
+    "slackrl-m1-busy": Case("slackrl, M = 1, beside a busy process", slackrl_beside_busy, "slackrl-m1"),
     "slackrl-gpu": Case("slackrl {gpu_members}-member group, GPU",
                         lambda a: slackrl_sweep(a, "sb3", "fp32", a.gpu_members, "cuda"), "sb3-best", "cuda"),
 }
@@ -232,11 +260,29 @@ TARGETS = [  # (case, reference case, goal, claim)
     ("slackrl-sweep-bf16", "sb3-best", 2.5, "{members}-member sweep bf16 ≥ 2.5 × SB3's best layout (where bf16 is native)"),
     ("slackrl-m1-paper", "slackrl-m1", 0.9, "paper preset, one member ≥ 0.9 × the sb3 preset's"),
     ("slackrl-sweep-paper", "slackrl-sweep", 0.9, "paper preset, {members}-member sweep ≥ 0.9 × the sb3 preset's"),
+    ("slackrl-m1-paper-compiled", "slackrl-m1-paper", 1.4, "paper preset compiled, one member ≥ 1.4 × eager"),
+    ("slackrl-sweep-paper-compiled", "slackrl-sweep-paper", 1.4,
+     "paper preset compiled, {members}-member sweep ≥ 1.4 × eager"),
+    ("slackrl-m1-paper-compiled", "slackrl-m1", 0.55, "paper preset compiled, one member ≥ 0.55 × the eager sb3 preset's"),
+    ("slackrl-sweep-paper-compiled", "slackrl-sweep", 0.55,
+     "paper preset compiled, {members}-member sweep ≥ 0.55 × the eager sb3 preset's"),
+    ("slackrl-m1-compiled", "slackrl-m1", 1.1, "sb3 preset compiled ≥ 1.1 × eager (else auto must keep it eager)"),
+    ("slackrl-m1-busy", "slackrl-m1", 0.5, "one member beside a busy process ≥ 0.5 × its quiet rate"),
 ]
+COMPILED_PAIRS = [("slackrl-m1-compiled", "slackrl-m1"), ("slackrl-m1-paper-compiled", "slackrl-m1-paper"),
+                  ("slackrl-sweep-paper-compiled", "slackrl-sweep-paper")]
+"""(compiled case, the same case eager): whether compile = "auto" picks the faster of the two is reported."""
+COMPILED_HEADROOM = 550 * MB
+"""Peak RSS over the replay buffers allowed a process that compiled its update (torch._dynamo, inductor, the
+compiled kernels), against MEMORY_HEADROOM for an eager one."""
 
 
 def run_child(args: argparse.Namespace) -> int:
-    """One case in this process: check the ISA torch took, write the case's result as JSON."""
+    """One case in this process: check the ISA torch took, write the case's result as JSON. OpenMP's waits are
+    set as `slackrl train` sets them, before torch loads."""
+    from slackrl.train.runtime import prefer_passive_waits
+
+    prefer_passive_waits()
     import torch
 
     took = torch.backends.cpu.get_cpu_capability()
@@ -382,12 +428,35 @@ def target_lines(args, labels: dict, results: dict, isas: list[str]) -> list[str
                 value = (f"{ratio_text(r)}, the median of the rounds' {', '.join(ratio_text(x) for x in per_round)} "
                          f"(medians {rates})" if len(per_round) > 1 else f"{ratio_text(r)} ({rates})")
             lines.append(f"- **{verdict}** [{took}] {claim.format(**fill)}: {value}")
+    for isa in isas:
+        lines += auto_lines(labels, results, isa)
     judged = [(n, s) for (_, n), s in results.items() if n.startswith("slackrl") and not s.get("gpu")]
     if judged:
-        name, s = max(judged, key=lambda c: c[1]["over"])
-        lines.append(f"- **{'PASS' if s['over'] <= MEMORY_HEADROOM else 'FAIL'}** memory: every slackrl process's peak "
-                     f"RSS ≤ its replay buffers' raw size + 400 MB: worst RSS − buffers {fmt_mb(s['over'])} "
-                     f"({labels[name]} [{s['isa']}], {s['worst']['role']})")
+        name, s = max(judged, key=lambda c: c[1]["over"] - headroom(c[1]))
+        lines.append(f"- **{'PASS' if s['over'] <= headroom(s) else 'FAIL'}** memory: every slackrl process's peak "
+                     f"RSS ≤ its replay buffers' raw size + 400 MB (+ 550 MB compiled): worst RSS − buffers "
+                     f"{fmt_mb(s['over'])} ({labels[name]} [{s['isa']}], {s['worst']['role']})")
+    return lines
+
+
+def headroom(s: dict) -> int:
+    """The memory a case's processes may hold above their replay buffers: more when they compiled the update."""
+    return COMPILED_HEADROOM if s.get("compile") == "on" else MEMORY_HEADROOM
+
+
+def auto_lines(labels: dict, results: dict, isa: str) -> list[str]:
+    """For every compiled case measured beside its eager twin: what compile = "auto" picks, and whether that is the
+    faster of the two."""
+    lines = []
+    for compiled, eager in COMPILED_PAIRS:
+        on, off = results.get((isa, compiled)), results.get((isa, eager))
+        if not on or not off or "auto_compile" not in on:
+            continue
+        faster = "on" if on["updates_rate"] > off["updates_rate"] else "off"
+        verdict = "PASS" if on["auto_compile"] == faster else "FAIL"
+        lines.append(f"- **{verdict}** [{on['isa']}] compile = \"auto\" for {labels[eager]}: picks "
+                     f"'{on['auto_compile']}'; measured compiled {on['updates_rate']:.1f} against eager "
+                     f"{off['updates_rate']:.1f} member-updates/s, so '{faster}' is the faster")
     return lines
 
 

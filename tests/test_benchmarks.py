@@ -108,3 +108,37 @@ def test_children_peak_rss_counts_a_reaped_child():
     out = subprocess.run([sys.executable, "-c", script], cwd=BENCH, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert 200 <= int(out.stdout) < 200 + 100
+
+
+# ----------------------------------------------------------------------------- the GPU script, on a CPU
+GPU_SCRIPT = [sys.executable, str(BENCH / "gpu.py")]
+
+
+def test_the_gpu_script_refuses_what_it_cannot_run_here():
+    import torch
+
+    if not torch.cuda.is_available():
+        out = subprocess.run(GPU_SCRIPT + ["--no-markdown"], capture_output=True, text=True)
+        assert out.returncode == 2 and "--device cuda: no CUDA device is available" in out.stderr
+    out = subprocess.run(GPU_SCRIPT + ["--device", "cpu", "--variants", "cudagraphs", "--no-markdown"],
+                         capture_output=True, text=True)
+    assert out.returncode == 2 and "--variants cudagraphs needs --device cuda" in out.stderr
+    out = subprocess.run(GPU_SCRIPT + ["--device", "cpu", "--variants", "eager,graphs"], capture_output=True, text=True)
+    assert out.returncode == 2 and "--variants graphs: expected some of eager, compiled, cudagraphs" in out.stderr
+
+
+@pytest.mark.slow
+def test_the_gpu_script_runs_on_a_cpu_up_to_the_cuda_graphs(tmp_path):
+    """Everything `make bench-gpu` does but on the CPU and small: train, eval and report end to end, and the eager
+    update timed and profiled (aten calls counted, as CUDA kernel launches are on a GPU)."""
+    out = subprocess.run(GPU_SCRIPT + ["--device", "cpu", "--task", "Pendulum-v1", "--steps", "60", "--test-episodes",
+                                       "1", "--members", "2", "--updates", "2", "--profiled", "1", "--variants", "eager",
+                                       "--markdown", str(tmp_path / "b.md")], capture_output=True, text=True,
+                         cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-2000:]
+    text = (tmp_path / "b.md").read_text()
+    assert "train: 2-member Pendulum-v1 group, 60 env steps on cpu" in text and "report:" in text
+    row = next(line for line in text.splitlines() if line.startswith("| eager |"))
+    calls = float(row.split("|")[3])
+    assert calls > 100  # an update is hundreds of aten calls: the count is the profiler's, not a placeholder
+

@@ -22,14 +22,14 @@ from slackrl.errors import ConfigError, TaskError
 from slackrl.evaluation.driver import run_eval
 from slackrl.evaluation.episodes import evaluate_policy, perturb_discrete, policy_act, run_episode
 from slackrl.experiments import Budget, Experiment, TaskSettings, config_hash
-from slackrl.records import ListSink
 from slackrl.report import build_report
 from slackrl.store import StoreWriter, connect, results
 from slackrl.sweep.scheduler import SweepOptions, run_experiment, validate_experiment
 from slackrl.train.envs import make_env, task_info
 from slackrl.train.policy import Policy, load_policy
-from slackrl.train.trainer import GroupSpec, MemberSpec, train_group
+from slackrl.train.trainer import MemberSpec
 from slackrl.wrappers import PerturbDiscreteAction
+from tests.resume_check import check_resume_equals_uninterrupted
 from tests.test_members import N_ACTIONS, OBS, _run_updates
 
 LN2, LN3 = math.log(2.0), math.log(3.0)
@@ -369,25 +369,7 @@ def test_discrete_policy_tests_take_the_most_probable_action(discrete_db):
 def test_a_resumed_discrete_run_equals_the_uninterrupted_one(tmp_path, one_torch_thread):
     config = build_config("sb3", {**TINY, "checkpoint_every": 1})
     members = (MemberSpec(1, "slack", 4), MemberSpec(2, "sac", 5))
-
-    def episodes(sink: ListSink) -> dict[int, list[dict]]:
-        out: dict[int, list[dict]] = {}
-        for r in sink.of_kind("episode"):
-            out.setdefault(r.run_id, []).append({k: v for k, v in r.payload.items() if k != "wall_time"})
-        return out
-
-    whole = ListSink()
-    train_group(GroupSpec("CartPole-v1", config, Budget("episodes", 6), members, str(tmp_path)), whole)
-    saved = {r.run_id: r.payload["path"] for r in whole.of_kind("checkpoint") if r.payload["episode"] == 3}
-    assert set(saved) == {1, 2}
-    resumed = ListSink()
-    (tmp_path / "again").mkdir()  # --storage must exist
-    again = tuple(MemberSpec(m.run_id, m.method, m.seed, saved[m.run_id]) for m in members)
-    train_group(GroupSpec("CartPole-v1", config, Budget("episodes", 6), again, str(tmp_path / "again")), resumed)
-    assert len(resumed.of_kind("finished")) == 2
-    for run_id in (1, 2):
-        assert len(episodes(resumed)[run_id]) == 3
-        np.testing.assert_equal(episodes(resumed)[run_id], episodes(whole)[run_id][3:])
+    check_resume_equals_uninterrupted("CartPole-v1", config, members, 6, 3, tmp_path)
 
 
 def test_finished_runs_registered_before_target_entropy_fraction_are_not_trained_again():
@@ -399,9 +381,10 @@ def test_finished_runs_registered_before_target_entropy_fraction_are_not_trained
     specs = experiment.runs()
     last_release = specs[0].resolved()
     del last_release["train"]["target_entropy_fraction"], last_release["train"]["catsoft_sigma2_init"]
+    del last_release["train"]["compile"]  # added later still
     release_before = specs[1].resolved()
-    for name in ("target_entropy_fraction", "catsoft_sigma2_init", "catsoft_consolidation", "l2c2", "l2c2_sigma", "l2c2_lambda_max",
-                 "l2c2_lambda_min", "l2c2_critic_scale"):
+    for name in ("compile", "target_entropy_fraction", "catsoft_sigma2_init", "catsoft_consolidation", "l2c2", "l2c2_sigma",
+                 "l2c2_lambda_max", "l2c2_lambda_min", "l2c2_critic_scale"):
         del release_before["train"][name]
     del release_before["test"]["perturb_squash"]
     release_before["train"]["precision"] = "fp32"
@@ -416,4 +399,5 @@ def test_finished_runs_registered_before_target_entropy_fraction_are_not_trained
                        overrides={"target_entropy_fraction": 0.98}).runs()[0]
     without_fraction = other.resolved()
     del without_fraction["train"]["target_entropy_fraction"], without_fraction["train"]["catsoft_sigma2_init"]
+    del without_fraction["train"]["compile"]
     assert config_hash(without_fraction) not in other.earlier_config_hashes  # a value no earlier release could have run

@@ -53,8 +53,12 @@ def compile_function(fn: F, device: torch.device) -> F:
     CUDA graphs of the compiled kernels (``mode="reduce-overhead"``)."""
     import torch._dynamo  # noqa: F401  (deferred on purpose: see the module docstring)
 
-    mode = "reduce-overhead" if device.type == "cuda" else "default"
-    return torch.compile(fn, fullgraph=True, dynamic=False, mode=mode)
+    return torch.compile(fn, fullgraph=True, dynamic=False, mode=compile_mode(device))
+
+
+def compile_mode(device: torch.device) -> str:
+    """torch.compile's mode: CUDA graphs on a CUDA device ('reduce-overhead'), inductor's kernels alone elsewhere."""
+    return "reduce-overhead" if torch.device(device).type == "cuda" else "default"
 
 
 def mark_step(device: torch.device) -> None:

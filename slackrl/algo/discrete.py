@@ -40,7 +40,7 @@ import torch
 from torch import nn
 
 from slackrl.algo.buffer import Batch
-from slackrl.algo.learner import Learner, UpdateStats, td_target
+from slackrl.algo.learner import Learner, td_target
 from slackrl.algo.nets import BatchedMLP, member_draws
 
 
