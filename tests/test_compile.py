@@ -151,3 +151,28 @@ def test_a_resumed_compiled_run_equals_the_uninterrupted_compiled_run(tmp_path, 
     members = tuple(MemberSpec(run_id, method, seed) for run_id, method, seed in zip((1, 2), METHODS, SEEDS))
     whole = check_resume_equals_uninterrupted("Pendulum-v1", config, members, 3, 1, tmp_path)
     assert {r.payload["compile"] for r in whole.of_kind("started")} == {"on"}
+
+
+def test_the_progress_display_says_compiling_until_the_first_episode():
+    import io
+
+    from rich.console import Console
+
+    from slackrl.experiments import Budget, Experiment
+    from slackrl.progress import SweepProgress
+    from slackrl.records import Record
+    from slackrl.store.writer import RunRow
+
+    spec = Experiment("e", ("Pendulum-v1",), ("slack",), (3,), Budget("steps", 400)).runs()[0]
+    progress = SweepProgress(Console(file=io.StringIO(), force_terminal=False))
+    progress.plan([RunRow(7, spec, "pending", None, None)])
+
+    def latest() -> str:
+        return progress.progress.tasks[0].fields["latest"]
+
+    progress.update([Record("started", 7, {"env_steps": 0, "compile": "off"})])
+    assert latest() == ""
+    progress.update([Record("started", 7, {"env_steps": 0, "compile": "on"})])
+    assert latest() == "compiling · Pendulum-v1 slack/s3"
+    progress.update([Record("episode", 7, {"env_step": 200, "episode": 0, "episode_return": -1200.0})])
+    assert latest().startswith("ep 1 · Pendulum-v1 slack/s3 R=-1200.0")
