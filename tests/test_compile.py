@@ -176,3 +176,10 @@ def test_the_progress_display_says_compiling_until_the_first_episode():
     assert latest() == "compiling · Pendulum-v1 slack/s3"
     progress.update([Record("episode", 7, {"env_step": 200, "episode": 0, "episode_return": -1200.0})])
     assert latest().startswith("ep 1 · Pendulum-v1 slack/s3 R=-1200.0")
+
+
+def test_a_resumed_eager_paper_preset_run_equals_the_uninterrupted_one(tmp_path, one_torch_thread):
+    """AdaTerm's optimiser state is restored into the views of its flat state (the compiled test's reference)."""
+    config = build_config("paper", {**TINY, "checkpoint_every": 1})
+    members = tuple(MemberSpec(run_id, method, seed) for run_id, method, seed in zip((1, 2), METHODS, SEEDS))
+    check_resume_equals_uninterrupted("Pendulum-v1", config, members, 2, 1, tmp_path)

@@ -56,9 +56,9 @@ def _load_optimizer(opt: BatchedOptimizer, j: int, states: list[dict[str, torch.
     for p, saved in zip(params, states):
         if not saved:
             continue
-        state = opt.state[p]
-        if not state:
+        if not opt.state[p]:
             opt.init_state(p)  # type: ignore[attr-defined]
+        state = opt.state[p]  # after init_state: AdaTerm's makes new dicts (views into its flat state)
         for k, v in saved.items():
             state[k][j].copy_(v.to(p.device))
 
