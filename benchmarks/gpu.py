@@ -98,10 +98,7 @@ def time_variant(args: argparse.Namespace, variant: str) -> dict:
 
     from slackrl.algo import compiled
 
-    if variant != "eager":
-        import torch._dynamo
-
-        torch._dynamo.reset()
+    if variant != "eager":  # the learner forgets the previous variant's graphs (compiled.compile_functions)
         graphs = variant == "cudagraphs"
         compiled.compile_mode = lambda device: "reduce-overhead" if graphs else "default"
     learner, batch = learner_and_batch(args, "off" if variant == "eager" else "on")

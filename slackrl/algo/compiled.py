@@ -48,12 +48,17 @@ def resolve_compile(requested: str, device: torch.device | str, config: TrainCon
     return "on" if device.type == "cpu" and has_cpu_compiler() and elementwise_heavy(config) else "off"
 
 
-def compile_function(fn: F, device: torch.device) -> F:
-    """``fn`` under torch.compile: one graph (``fullgraph``, a graph break is an error), static shapes, and on CUDA
-    CUDA graphs of the compiled kernels (``mode="reduce-overhead"``)."""
-    import torch._dynamo  # noqa: F401  (deferred on purpose: see the module docstring)
+def compile_functions(functions: tuple[F, ...], device: torch.device) -> tuple[F, ...]:
+    """Each of ``functions`` under torch.compile: one graph each (``fullgraph``, a graph break is an error), static
+    shapes, and on CUDA CUDA graphs of the compiled kernels (``mode="reduce-overhead"``).
 
-    return torch.compile(fn, fullgraph=True, dynamic=False, mode=compile_mode(device))
+    First forgets every earlier compiled graph of this process (``torch._dynamo.reset``): dynamo keeps the graphs
+    of one function's code for every learner it has seen (a worker trains group after group) and stops compiling
+    after 8 of them; an earlier learner still in use compiles again on its next update, from the disk cache."""
+    import torch._dynamo  # deferred on purpose: see the module docstring
+
+    torch._dynamo.reset()
+    return tuple(torch.compile(fn, fullgraph=True, dynamic=False, mode=compile_mode(device)) for fn in functions)
 
 
 def compile_mode(device: torch.device) -> str:

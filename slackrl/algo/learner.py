@@ -14,7 +14,7 @@ from torch import nn
 
 from slackrl.config import TrainConfig
 from slackrl.algo.buffer import Batch
-from slackrl.algo.compiled import compile_function, mark_step, resolve_compile
+from slackrl.algo.compiled import compile_functions, mark_step, resolve_compile
 from slackrl.algo.l2c2 import L2C2
 from slackrl.algo.nets import Actor, TwinCritic, member_draws, member_generators, set_compute_dtype
 from slackrl.algo.optim.base import BatchedOptimizer, member_medians
@@ -154,7 +154,7 @@ class Learner:
         functions = (self.critic_loss, self.actor_loss, self.temperature.losses)
         if self.compile == "off":
             return functions
-        return tuple(compile_function(fn, self.device) for fn in functions)  # type: ignore[return-value]
+        return compile_functions(functions, self.device)
 
     @property
     def action_width(self) -> int:
