@@ -112,8 +112,9 @@ class TrainConfig:
     float32 master weights, made once per weight change; losses and optimiser state stay float32)."""
     compile: Compile = "off"
     """'on': the update's losses under torch.compile (fused kernels; CUDA graphs on a GPU; the first update compiles,
-    cached on disk under the run storage folder); 'off': eager; 'auto': on where it measured faster (a GPU; a CPU with
-    a C++ compiler for the paper preset's RMSNorm/L2C2 update), off elsewhere. The run records what it resolved to."""
+    cached on disk under the run storage folder); 'off': eager; 'auto': on for the paper preset's RMSNorm/L2C2 update on
+    a CPU with a C++ compiler (measured faster there; the sb3 preset's was not) and on a GPU (launch-bound; make
+    bench-gpu measures it), off elsewhere. The run records what it resolved to."""
     checkpoint_every: int = 50
     """Save a resumable checkpoint every this many episodes of a member (0 disables)."""
 

@@ -35,9 +35,10 @@ def has_cpu_compiler() -> bool:
 def resolve_compile(requested: str, device: torch.device | str, config: TrainConfig) -> str:
     """'on' or 'off': what ``requested`` ('auto', 'on' or 'off') means for ``config`` on ``device``.
 
-    'auto' is 'on' on a CUDA device (where each eager kernel launch costs more than its arithmetic), and on a CPU
-    with a C++ compiler for an element-wise heavy config (:func:`elementwise_heavy`); 'off' elsewhere, including the
-    sb3 preset on a CPU, whose update is matmul-bound (BENCHMARKS.md has the measurements)."""
+    'auto' is 'on' on a CPU with a C++ compiler for an element-wise heavy config (:func:`elementwise_heavy`: the
+    paper preset's update measured 1.3-1.5x faster compiled on an AVX2 EPYC) and on a CUDA device (where each eager
+    kernel launch costs more than its arithmetic; `make bench-gpu` measures it); 'off' elsewhere, including the sb3
+    preset on a CPU, whose matmul-bound update measured 0.85x compiled (BENCHMARKS.md)."""
     if requested not in COMPILE_CHOICES:
         raise ValueError(f"compile {requested!r}: expected 'off', 'on' or 'auto'")
     if requested != "auto":

@@ -85,6 +85,8 @@ class BatchedLinear(nn.Module):
         """Weight and bias as ``dtype``: the parameters themselves, or their cached copies."""
         if dtype == self.weight.dtype:
             return self.weight, self.bias
+        if torch.compiler.is_compiling():  # in a compiled graph the cast fuses into its consumer: no cache to keep
+            return self.weight.to(dtype), self.bias.to(dtype)
         key = (dtype, self.weight.device, self.weight._version, self.bias._version)
         if self._copies is None or self._copies[0] != key:
             self._copies = (key, self.weight.detach().to(dtype), self.bias.detach().to(dtype))
