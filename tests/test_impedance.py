@@ -247,3 +247,78 @@ def test_the_arm_renders_offscreen_or_says_why_not(tmp_path):
         assert "libegl1" in str(exc) and "libosmesa6" in str(exc)
         pytest.skip(f"no offscreen GL: {exc}")
     assert frames == 3 and out.stat().st_size > 1000
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_the_chatter_torque_is_the_noise_through_the_impedance_by_hand(dtype):
+    from slackrl.tasks.impedance import chatter_torque
+
+    jac = np.array([[0.2, 0.3, 0, 0, 0], [0, 0, 0.5, 0, 0], [0, 0, 0, 0.1, 0.4]], dtype=dtype)
+    k_p, k_d = np.array([100.0, 50.0, 0.0], dtype=dtype), np.array([10.0, 0.0, 5.0], dtype=dtype)
+    n_q = np.array([0, 0, 0.01, 0, 0], dtype=dtype)
+    n_v = np.array([1.0, 0, 0, 0, 1.0], dtype=dtype)
+    # damper: J n_v = (0.2, 0, 0.4), times k_d = (2, 0, 2), Jᵀ of that = (0.4, 0.6, 0, 0.2, 0.8);
+    # spring: J n_q = (0, 0.005, 0), times k_p = (0, 0.25, 0), Jᵀ of that = (0, 0, 0.125, 0, 0)
+    tau = chatter_torque(jac, k_p, k_d, n_q, n_v)
+    np.testing.assert_allclose(tau, [-0.4, -0.6, -0.125, -0.2, -0.8], rtol=1e-6 if dtype is np.float32 else 1e-12)
+    assert tau.dtype == dtype
+    np.testing.assert_array_equal(chatter_torque(jac, 0 * k_p, 0 * k_d, n_q, n_v), 0.0)  # no gains, no chatter
+    np.testing.assert_allclose(chatter_torque(jac, 2 * k_p, 2 * k_d, n_q, n_v), 2 * tau, rtol=1e-6)  # linear
+
+
+def test_the_controller_reads_the_state_through_that_noise(monkeypatch):
+    import copy
+
+    import slackrl.tasks.impedance as impedance
+
+    env = VariableImpedanceEnv()
+    env.reset(seed=4)
+    for _ in range(30):
+        env.step(np.ones(6))
+    generator = copy.deepcopy(env._noise)
+    noisy = env._feed_forward()
+    draw = generator.standard_normal(10)
+    monkeypatch.setattr(impedance, "ANGLE_NOISE", 0.0)
+    monkeypatch.setattr(impedance, "VELOCITY_NOISE", 0.0)
+    clean = env._feed_forward()
+    _, jac = env.kinematics.position_and_jacobian(env.data.qpos)
+    expected = impedance.chatter_torque(jac, env.k_p, env.k_d, 0.002 * draw[:5], 0.6 * draw[5:])
+    np.testing.assert_allclose(noisy - clean, expected, atol=1e-12)
+    assert np.abs(expected).max() > 0.01  # at k_p = 100, k_d = 6.5 the chatter is not negligible
+    env.close()
+
+
+def test_an_ad_hoc_run_gets_the_task_s_own_test_conditions(tmp_path):
+    from slackrl.experiments import select_experiment
+
+    experiment = select_experiment(tmp_path / "none.toml", None, ["ImpedanceM"], ["slack"], [0], 10, None, [], None)
+    (spec,) = experiment.runs()
+    assert spec.test_conditions == ("fixed", "vanilla", "weight", "interaction")  # Table I's, as the task declares
+    assert spec.resolved()["test"]["conditions"] == list(spec.test_conditions) and spec.resolved()["task_revision"] == 2
+    assert spec.baseline_config() is not None  # so `slackrl eval` registers the Fixed baseline beside it
+
+
+def test_scripted_schedules_order_as_documented_on_a_fixed_trajectory():
+    from slackrl.tasks.schedules import BEST_CONSTANT, ERROR_SCALED, FIXED, Constant, evaluate
+
+    # docs/impedance.md's table (six trajectories), on its first: the error-scaled schedule beats the best constant
+    # (85, 2), which beats every gain at its maximum (the corner optimum before sensor noise), which beats Fixed
+    schedules = [FIXED, Constant(100, 10), BEST_CONSTANT, ERROR_SCALED]
+    returns = [row["return"] for row in evaluate(schedules, seeds=(100,))]
+    assert returns == sorted(returns) and returns[0] < returns[1] < returns[2] < returns[3]
+    assert BEST_CONSTANT == Constant(85, 2) and 0 < BEST_CONSTANT.k_p < 100 and 0 < BEST_CONSTANT.k_d < 10
+
+
+def test_table_1_marks_runs_of_an_older_task_revision():
+    import pandas as pd
+
+    from slackrl.report.conditions import revision_note
+
+    runs = pd.DataFrame({"task": ["VariableImpedance-v0", "VariableImpedance-v0", "Pendulum-v1"],
+                         "config": [{"task_revision": 1}, {"task_revision": 2}, {}]})
+    note = revision_note(runs, {"VariableImpedance-v0": 2})
+    assert note.startswith("VariableImpedance-v0: runs of task revision 1, older than its current revision 2")
+    assert "Pendulum" not in note and "\n" not in note
+    assert revision_note(runs.iloc[1:], {"VariableImpedance-v0": 2}) == ""  # current runs: nothing to say
+    assert VariableImpedanceEnv.revision == 2  # the current revision, as the report reads it
+    assert "revision 0" in revision_note(pd.DataFrame({"task": ["VariableImpedance-v0"], "config": [{}]}))
