@@ -142,3 +142,21 @@ def test_the_gpu_script_runs_on_a_cpu_up_to_the_cuda_graphs(tmp_path):
     calls = float(row.split("|")[3])
     assert calls > 100  # an update is hundreds of aten calls: the count is the profiler's, not a placeholder
 
+
+
+def test_the_report_says_whether_compile_auto_picked_the_faster_of_each_pair():
+    labels = {n: n for n in throughput_py.CASES}
+    results = {("native", "slackrl-m1"): {"updates_rate": 100.0, "isa": "AVX2"},
+               ("native", "slackrl-m1-compiled"): {"updates_rate": 85.0, "isa": "AVX2", "auto_compile": "off"},
+               ("native", "slackrl-m1-paper"): {"updates_rate": 40.0, "isa": "AVX2"},
+               ("native", "slackrl-m1-paper-compiled"): {"updates_rate": 52.0, "isa": "AVX2", "auto_compile": "off"}}
+    lines = throughput_py.auto_lines(labels, results, "native")
+    assert len(lines) == 2  # the sweep pair was not measured
+    assert lines[0].startswith("- **PASS** [AVX2] compile = \"auto\" for slackrl-m1: picks 'off'")
+    assert lines[1].startswith("- **FAIL** [AVX2] compile = \"auto\" for slackrl-m1-paper: picks 'off'")
+    assert "'on' is the faster" in lines[1]
+
+
+def test_a_compiled_process_may_hold_more_memory_above_its_buffers():
+    assert throughput_py.headroom({"compile": "on"}) == 550 * throughput_py.MB
+    assert throughput_py.headroom({"compile": "off"}) == throughput_py.headroom({}) == 400 * throughput_py.MB
