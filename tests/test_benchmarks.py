@@ -114,6 +114,7 @@ def test_children_peak_rss_counts_a_reaped_child():
 GPU_SCRIPT = [sys.executable, str(BENCH / "gpu.py")]
 
 
+@pytest.mark.slow
 def test_the_gpu_script_refuses_what_it_cannot_run_here():
     import torch
 

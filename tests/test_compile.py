@@ -89,6 +89,7 @@ def test_a_compile_value_outside_its_choices_is_rejected_with_the_field_name():
         build_config("sb3", {"compile": True})
 
 
+@pytest.mark.slow
 def test_the_eager_update_never_imports_torch_dynamo():
     code = ("import sys, numpy as np\n"
             "from tests.test_compile import learner, random_batches\n"
@@ -178,8 +179,24 @@ def test_the_progress_display_says_compiling_until_the_first_episode():
     assert latest().startswith("ep 1 · Pendulum-v1 slack/s3 R=-1200.0")
 
 
+@pytest.mark.slow
 def test_a_resumed_eager_paper_preset_run_equals_the_uninterrupted_one(tmp_path, one_torch_thread):
     """AdaTerm's optimiser state is restored into the views of its flat state (the compiled test's reference)."""
     config = build_config("paper", {**TINY, "checkpoint_every": 1})
     members = tuple(MemberSpec(run_id, method, seed) for run_id, method, seed in zip((1, 2), METHODS, SEEDS))
     check_resume_equals_uninterrupted("Pendulum-v1", config, members, 2, 1, tmp_path)
+
+
+@pytest.mark.slow
+def test_bf16_weights_compile_without_graph_breaks(compile_cache):
+    """precision = "bf16" casts the weights inside the graph (the eager update's version-keyed copies do not trace)."""
+    import torch._dynamo.utils
+
+    bf16 = Learner(build_config("sb3", {**TINY, "precision": "bf16", "compile": "on"}), OBS, ACT, SEEDS, METHODS)
+    counters = torch._dynamo.utils.counters
+    counters.clear()
+    eager = Learner(build_config("sb3", {**TINY, "precision": "bf16"}), OBS, ACT, SEEDS, METHODS)
+    for i, batch in enumerate(random_batches(4)):
+        got, want = bf16.update(batch, active_at(i)), eager.update(batch, active_at(i))
+    assert dict(counters["graph_break"]) == {} and counters["stats"]["unique_graphs"] == 3
+    torch.testing.assert_close(got.critic_loss, want.critic_loss, rtol=2e-2, atol=2e-2)  # bf16 matmuls: ~3 digits

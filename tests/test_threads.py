@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 
+import pytest
 from typer.testing import CliRunner
 
 from slackrl.cli import app
@@ -58,6 +59,7 @@ def test_threads_are_the_usable_cpus_shared_among_the_workers_unless_given():
     assert thread_plan(2, 5, eight) == (5, "2 worker(s) × 5 torch thread(s) (--threads 5)")
 
 
+@pytest.mark.slow
 def test_train_prints_its_thread_choice_and_refuses_a_bad_thread_count(tmp_path, one_torch_thread):
     db = str(tmp_path / "t.db")
     bad = CliRunner().invoke(app, ["train", "--task", "Pendulum-v1", "--steps", "5", "--db", db, "--threads", "0",
@@ -70,6 +72,7 @@ def test_train_prints_its_thread_choice_and_refuses_a_bad_thread_count(tmp_path,
     assert "1 worker(s) × 1 torch thread(s) (--threads 1)" in ok.output
 
 
+@pytest.mark.slow
 def test_openmp_threads_wait_passively_unless_the_user_chose_a_policy():
     code = "from slackrl.train.runtime import prefer_passive_waits; import os; print(prefer_passive_waits(), os.environ.get('OMP_WAIT_POLICY'))"
     env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
