@@ -7,8 +7,10 @@ config is stored with the run and hashed into its identity.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
+import os
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -110,7 +112,7 @@ class RunSpec:
             "method": self.method,
             "seed": self.seed,
             "budget": {"unit": self.budget.unit, "amount": self.budget.amount},
-            "train": _jsonable(dataclasses.asdict(self.config)),
+            "train": train_fields(self.config),
             "test": {"episodes": self.test_episodes, "perturb_p": self.perturb_p, "perturb_amplitude": self.perturb_amplitude,
                      "perturb_squash": self.perturb_squash or self.config.squash, **conditions},
         }
@@ -141,7 +143,8 @@ class RunSpec:
         if resolved["train"]["precision"] == "auto":
             forms += [{**form, "train": {**form["train"], "precision": "fp32"}} for form in forms]
         hashes = dict.fromkeys(config_hash(form) for form in forms)
-        return tuple(h for h in hashes if h != self.config_hash)
+        own = config_hash(resolved)
+        return tuple(h for h in hashes if h != own)
 
     def baseline_config(self) -> dict[str, Any] | None:
         """The resolved config of the baseline run this run's test conditions are compared with (see
@@ -183,6 +186,17 @@ def _jsonable(values: dict[str, Any]) -> dict[str, Any]:
     return {k: list(v) if isinstance(v, tuple) else v for k, v in values.items()}
 
 
+def train_fields(config: TrainConfig) -> dict[str, Any]:
+    """The config's fields as a new JSON-ready dict (runs of one experiment share a few configs: each is converted
+    once, which keeps registering thousands of runs fast)."""
+    return json.loads(_train_json(config))
+
+
+@functools.lru_cache(maxsize=256)
+def _train_json(config: TrainConfig) -> str:
+    return json.dumps(_jsonable(dataclasses.asdict(config)))
+
+
 @dataclass(frozen=True)
 class TaskSettings:
     """Per-task settings of an experiment: budget, perturbation, test conditions and TrainConfig overrides."""
@@ -195,6 +209,28 @@ class TaskSettings:
     test_conditions: tuple[str, ...] = ()
     """Names of the task's declared test conditions to run (checked against the task when training starts); none
     listed: every condition the task declares."""
+
+
+MAX_SEED = 2**63 - 1
+"""The largest seed: the database stores a seed as a signed 64-bit integer."""
+MAX_RUNS_VAR = "SLACKRL_MAX_RUNS"
+DEFAULT_MAX_RUNS = 10_000
+
+
+def max_runs() -> int:
+    """The most runs one experiment may expand into: $SLACKRL_MAX_RUNS, else 10 000 (the paper's study is 144)."""
+    value = os.environ.get(MAX_RUNS_VAR, "")
+    try:
+        return int(value) if value else DEFAULT_MAX_RUNS
+    except ValueError:
+        raise ConfigError(f"{MAX_RUNS_VAR}={value!r}: expected an integer") from None
+
+
+def check_seeds(seeds: Sequence[int], label: str) -> None:
+    """ConfigError (one line) for a seed outside [0, 2⁶³ − 1]."""
+    bad = [s for s in seeds if not 0 <= s <= MAX_SEED]
+    if bad:
+        raise ConfigError(f"{label} {bad[0]}: expected integers from 0 to 2**63 - 1")
 
 
 @dataclass(frozen=True)
@@ -231,8 +267,13 @@ class Experiment:
             {"perturb_amplitude"} if settings.perturb_amplitude is not None else set())
 
     def runs(self) -> list[RunSpec]:
-        """Expand into one RunSpec per (task, variant, method, seed), in that nesting order."""
+        """Expand into one RunSpec per (task, variant, method, seed), in that nesting order (ConfigError when
+        they would be more than :func:`max_runs`)."""
         from slackrl.train.envs import task_conditions, task_revision  # gymnasium's registry: where runs are made
+        count = len(self.tasks) * max(len(self.variants), 1) * len(self.methods) * len(self.seeds)
+        if count > max_runs():
+            raise ConfigError(f"experiment '{self.name}' expands into {count} runs, more than the limit of"
+                              f" {max_runs()}: set {MAX_RUNS_VAR}=N to raise it")
         specs: list[RunSpec] = []
         variants = self.variants or {"": {}}
         for task, (variant, variant_overrides) in ((t, v) for t in self.tasks for v in variants.items()):
@@ -373,8 +414,7 @@ def parse_experiment(name: str, table: Any, source: str = "experiments.toml") ->
     tasks = tuple(resolve_task_name(t) for t in _list_of(table["tasks"], str, f"{where}tasks"))
     methods = tuple(check_method(m, where) for m in _list_of(table["methods"], str, f"{where}methods"))
     seeds = _list_of(table["seeds"], int, f"{where}seeds")
-    if any(s < 0 for s in seeds):
-        raise ConfigError(f"{where}seeds = {list(seeds)!r}: expected integers ≥ 0")
+    check_seeds(seeds, f"{where}seeds")
     budget = _budget_from(table, where, required=True)
     overrides = table.get("config", {})
     if not isinstance(overrides, dict):
@@ -524,8 +564,7 @@ def select_experiment(
     if tasks:
         if budget is None:
             raise ConfigError("ad-hoc training needs a budget: --steps N or --episodes N")
-        if any(s < 0 for s in seeds):
-            raise ConfigError(f"--seed {min(seeds)}: expected integers ≥ 0")
+        check_seeds(seeds, "--seed")
         experiment = Experiment(
             name=name or "adhoc",
             tasks=tuple(dict.fromkeys(resolve_task_name(t) for t in tasks)),

@@ -17,6 +17,7 @@ from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
+from slackrl.atomicfile import own_folder, write_atomic
 from slackrl.errors import ConfigError, SlackrlError
 from slackrl.report import data as rdata
 from slackrl.report import conditions, figures, html, stats, tables
@@ -74,6 +75,9 @@ def default_out_dir(db: str | Path | sqlite3.Connection, experiment: str) -> Pat
         return Path("results") / safe / "report"
     return Path(db).parent / f"{Path(db).stem}-{safe}" / "report"
 
+
+SHARED_SCALE = "(R − min)/(max − min) per task, one scale for Figs. 4 and 6"
+"""How Figs. 4 and 6 normalise returns, written on their axes."""
 
 FIGURE_CAPTIONS = {
     "fig2_returns": ("Fig. 2: learning curves of the return",
@@ -154,7 +158,7 @@ def build_report(db: str | Path | sqlite3.Connection, experiment: str | None = N
     x = x or default_x(data.config)
     out = Path(out_dir) if out_dir is not None else default_out_dir(db, data.experiment)
     try:
-        out.mkdir(parents=True, exist_ok=True)
+        own_folder(out, named=out_dir is not None)
     except OSError as exc:
         raise SlackrlError(f"cannot create the report folder {out}: {exc.strerror}") from None
 
@@ -188,7 +192,7 @@ def build_report(db: str | Path | sqlite3.Connection, experiment: str | None = N
     pert = rdata.by_task(perturbed_frame, data.tasks, data.methods)
     bounds = {t: b for t in data.tasks if (b := stats.min_max_bounds(det.get(t, {}), pert.get(t, {}))) is not None}
     if det:
-        emit("fig4_test_returns", figures.score_figure(data, det, "Normalised test return", normalise=True, kind=kind,
+        emit("fig4_test_returns", figures.score_figure(data, det, f"Deterministic test return, {SHARED_SCALE}", normalise=True, kind=kind,
                                                        bounds=bounds))
         box_tasks, discrete_tasks = rdata.tasks_of_kind(data, False), rdata.tasks_of_kind(data, True)
         if box_tasks:
@@ -209,10 +213,11 @@ def build_report(db: str | Path | sqlite3.Connection, experiment: str | None = N
 
         def p_title(meta: rdata.TaskMeta) -> str:
             values = ps.get(meta.task)
-            return f"{meta.label}  (p = {', '.join(f'{v:g}' for v in values)})" if values else meta.label
+            return (f"{meta.label}: perturbation probability {', '.join(f'{v:g}' for v in values)}" if values
+                    else meta.label)
 
         emit("fig6_perturbed_returns",
-             figures.score_figure(data, pert, "Normalised perturbed return", normalise=True, kind=kind, title=p_title,
+             figures.score_figure(data, pert, f"Perturbed test return, {SHARED_SCALE}", normalise=True, kind=kind, title=p_title,
                                   bounds=bounds))
     else:
         result.missing.append("Fig. 6 not drawn: no perturbed tests yet (run `slackrl eval --perturb`)")
@@ -267,7 +272,7 @@ def build_report(db: str | Path | sqlite3.Connection, experiment: str | None = N
                                                         + conditions.html_table(table1)))
     page = html.render(data.experiment, data.description, entries, sections, tables.run_counts(data),
                        result.missing, data.config, run_configs(data), runs_note(data))
-    result.html.write_text(page, encoding="utf-8")
+    write_atomic(result.html, page.encode("utf-8"), folder_named=True)
     result.paths.append(result.html)
     return result
 
@@ -278,13 +283,13 @@ def write_statistics(out: Path, statistics: tables.Statistics, data: ReportData)
     for name, frame in (("stats_per_task", statistics.per_task), ("stats_comparisons", statistics.comparisons),
                         ("stats_aggregate", statistics.aggregate)):
         path = out / f"{name}.csv"
-        frame.to_csv(path, index=False)
+        write_atomic(path, frame.to_csv(index=False).encode("utf-8"), folder_named=True)
         paths.append(path)
     lines = [f"# Statistics: {data.experiment}", "", tables.METHODS_NOTE, ""]
     for heading, frame in statistic_frames(statistics, data):
         lines += [f"## {heading}", "", tables.markdown(frame), ""]
     path = out / "statistics.md"
-    path.write_text("\n".join(lines), encoding="utf-8")
+    write_atomic(path, "\n".join(lines).encode("utf-8"), folder_named=True)
     return paths + [path]
 
 

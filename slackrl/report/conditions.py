@@ -14,6 +14,7 @@ from typing import Mapping, Sequence
 import numpy as np
 import pandas as pd
 
+from slackrl.atomicfile import write_atomic
 from slackrl.conditions import BASELINE_METHOD, STANDARD_KINDS
 from slackrl.report.data import method_order
 from slackrl.revisions import TASK_REVISIONS
@@ -43,15 +44,20 @@ CRITERIA = (
     Criterion("tracking_error", "Tracking error", "[m]", False, 3),
     Criterion("exceedance", "Threshold exceedance", "[%]", False),
     Criterion("effort", "Exerted effort", "[Nm]", False),
-    Criterion("action_norm", "Action norm", "[-]", False),
-    Criterion("log_pi", "Log-likelihood of policy", "[-]", False),
+    Criterion("action_norm_l2", "Action norm ‖a‖₂", "[-]", False),
+    Criterion("action_norm", "Action norm ‖a‖₂/√|A|", "[-]", False),
+    Criterion("sampled_log_pi", "Log-likelihood of policy (sampled a)", "[-]", False),
+    Criterion("log_pi", "Log-likelihood of the executed a", "[-]", False),
 )
-"""Table I's columns, in its order; any other episode metric a task reports follows, unbolded."""
-POLICY_ONLY = ("action_norm", "log_pi")
+"""Table I's columns, in its order; any other episode metric a task reports follows, unbolded. The paper's action
+norm (1.49–1.80 for |A| = 6) is on the scale of ‖a‖₂ with a ∈ (−1, 1)^|A|; ‖a‖₂/√|A| (at most 1) is the scale of
+the other figures. The paper's log-likelihood (SAC's 6.16 ≈ |A|, where its constraint binds) is that of actions
+sampled from the policy, as in training; the executed (deterministic) action's ln π, at the mode, reads higher."""
+POLICY_ONLY = ("action_norm_l2", "action_norm", "sampled_log_pi", "log_pi")
 """Criteria that do not apply to a baseline without a policy (Table I's N/A)."""
 TEST_COLUMNS = {"run_id", "experiment", "task", "method", "seed", "kind", "p", "amplitude", "episode",
-                "episode_return", "length", "action_norm", "log_pi", "entropy", "perturb_squash", "test_set_id",
-                "variant"}
+                "episode_return", "length", "action_norm", "action_norm_l2", "log_pi", "sampled_log_pi", "entropy",
+                "perturb_squash", "test_set_id", "variant"}
 """The columns of ``results.tests()`` that are not a task's episode metrics."""
 
 
@@ -199,10 +205,10 @@ def revision_note(runs: pd.DataFrame, current: Mapping[str, int] = TASK_REVISION
 def write(out: Path, frame: pd.DataFrame, experiment: str, revisions: str = "") -> list[Path]:
     """table1.csv (numbers, with the bold flags) and table1.md (with ``revisions``, :func:`revision_note`)."""
     csv = out / "table1.csv"
-    frame.to_csv(csv, index=False)
+    write_atomic(csv, frame.to_csv(index=False).encode("utf-8"), folder_named=True)
     md = out / "table1.md"
     note = f"{NOTE} {revisions}".strip()
-    md.write_text(f"# Table I: {experiment}\n\n{note}\n\n{markdown(frame)}", encoding="utf-8")
+    write_atomic(md, f"# Table I: {experiment}\n\n{note}\n\n{markdown(frame)}".encode("utf-8"), folder_named=True)
     return [csv, md]
 
 
