@@ -8,7 +8,6 @@ one exists. A second driver on the same database only takes runs nobody live is 
 from __future__ import annotations
 
 import math
-import os
 import sqlite3
 import uuid
 from collections import defaultdict
