@@ -61,7 +61,7 @@ class Release(NamedTuple):
 
 
 FIELDS_ADDED_AT_DEFAULTS: tuple[Release, ...] = (
-    Release({"adaterm_beta_dof": 0.9, "catsoft_beta_dof": 0.9, "l2c2_policy_distance": "kl"}, {},
+    Release({"adaterm_beta_dof": 0.9, "catsoft_beta_dof": 0.9, "l2c2_policy_distance": "kl", "compile": "off"}, {},
             changed_when={"optimizer": ("adaterm",), "target_update": ("at-soft", "cat-soft")},
             acts_only_when={"l2c2_policy_distance": ("l2c2", (True,)), "adaterm_beta_dof": ("optimizer", ("adaterm",)),
                             "catsoft_beta_dof": ("target_update", ("at-soft", "cat-soft"))}),
@@ -72,8 +72,8 @@ FIELDS_ADDED_AT_DEFAULTS: tuple[Release, ...] = (
 )
 """Each earlier release of slackrl, newest first. Newest: AdaTerm's and AT-/CAT-soft's ν rates (ν was kept in the
 parameters' dtype then, so in float32 it never moved: runs of those rules are not this release's) and L2C2's
-policy distance (the KL then; it acts only with l2c2 on). Before that: discrete actions' target_entropy_fraction (Box runs, the only
-ones before, never read it) and AT-soft's/CAT-soft's catsoft_sigma2_init, whose rule started σ² at the first
+policy distance (the KL then; it acts only with l2c2 on), and ``compile`` (every update was eager). Before that:
+discrete actions' target_entropy_fraction (Box runs, the only ones before, never read it) and AT-soft's/CAT-soft's catsoft_sigma2_init, whose rule started σ² at the first
 deviation then (so those two target rules' runs of that release are not this release's). Before that: L2C2's fields,
 CAT-soft's consolidation (it only acts with target_update = 'cat-soft') and the tests' perturb_squash (tanh noise
 before)."""

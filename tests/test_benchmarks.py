@@ -108,3 +108,56 @@ def test_children_peak_rss_counts_a_reaped_child():
     out = subprocess.run([sys.executable, "-c", script], cwd=BENCH, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert 200 <= int(out.stdout) < 200 + 100
+
+
+# ----------------------------------------------------------------------------- the GPU script, on a CPU
+GPU_SCRIPT = [sys.executable, str(BENCH / "gpu.py")]
+
+
+@pytest.mark.slow
+def test_the_gpu_script_refuses_what_it_cannot_run_here():
+    import torch
+
+    if not torch.cuda.is_available():
+        out = subprocess.run(GPU_SCRIPT + ["--no-markdown"], capture_output=True, text=True)
+        assert out.returncode == 2 and "--device cuda: no CUDA device is available" in out.stderr
+    out = subprocess.run(GPU_SCRIPT + ["--device", "cpu", "--variants", "cudagraphs", "--no-markdown"],
+                         capture_output=True, text=True)
+    assert out.returncode == 2 and "--variants cudagraphs needs --device cuda" in out.stderr
+    out = subprocess.run(GPU_SCRIPT + ["--device", "cpu", "--variants", "eager,graphs"], capture_output=True, text=True)
+    assert out.returncode == 2 and "--variants graphs: expected some of eager, compiled, cudagraphs" in out.stderr
+
+
+@pytest.mark.slow
+def test_the_gpu_script_runs_on_a_cpu_up_to_the_cuda_graphs(tmp_path):
+    """Everything `make bench-gpu` does but on the CPU and small: train, eval and report end to end, and the eager
+    update timed and profiled (aten calls counted, as CUDA kernel launches are on a GPU)."""
+    out = subprocess.run(GPU_SCRIPT + ["--device", "cpu", "--task", "Pendulum-v1", "--steps", "60", "--test-episodes",
+                                       "1", "--members", "2", "--updates", "2", "--profiled", "1", "--variants", "eager",
+                                       "--markdown", str(tmp_path / "b.md")], capture_output=True, text=True,
+                         cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-2000:]
+    text = (tmp_path / "b.md").read_text()
+    assert "train: 2-member Pendulum-v1 group, 60 env steps on cpu" in text and "report:" in text
+    row = next(line for line in text.splitlines() if line.startswith("| eager |"))
+    calls = float(row.split("|")[3])
+    assert calls > 100  # an update is hundreds of aten calls: the count is the profiler's, not a placeholder
+
+
+
+def test_the_report_says_whether_compile_auto_picked_the_faster_of_each_pair():
+    labels = {n: n for n in throughput_py.CASES}
+    results = {("native", "slackrl-m1"): {"updates_rate": 100.0, "isa": "AVX2"},
+               ("native", "slackrl-m1-compiled"): {"updates_rate": 85.0, "isa": "AVX2", "auto_compile": "off"},
+               ("native", "slackrl-m1-paper"): {"updates_rate": 40.0, "isa": "AVX2"},
+               ("native", "slackrl-m1-paper-compiled"): {"updates_rate": 52.0, "isa": "AVX2", "auto_compile": "off"}}
+    lines = throughput_py.auto_lines(labels, results, "native")
+    assert len(lines) == 2  # the sweep pair was not measured
+    assert lines[0].startswith("- **PASS** [AVX2] compile = \"auto\" for slackrl-m1: picks 'off'")
+    assert lines[1].startswith("- **FAIL** [AVX2] compile = \"auto\" for slackrl-m1-paper: picks 'off'")
+    assert "'on' is the faster" in lines[1]
+
+
+def test_a_compiled_process_may_hold_more_memory_above_its_buffers():
+    assert throughput_py.headroom({"compile": "on"}) == 550 * throughput_py.MB
+    assert throughput_py.headroom({"compile": "off"}) == throughput_py.headroom({}) == 400 * throughput_py.MB

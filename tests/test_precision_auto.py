@@ -116,7 +116,7 @@ def test_the_resolved_precision_is_stored_and_shown(tmp_path):
     assert f"auto → {run.precision}" in table.output
 
 
-NU_RELEASE = ("adaterm_beta_dof", "catsoft_beta_dof", "l2c2_policy_distance")
+NU_RELEASE = ("adaterm_beta_dof", "catsoft_beta_dof", "l2c2_policy_distance", "compile")
 """The fields of the release that kept ν in float64 and gave L2C2 its Hellinger distance."""
 
 

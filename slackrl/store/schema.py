@@ -297,4 +297,6 @@ MIGRATIONS.append(
     )
 )
 
+MIGRATIONS.append((11, "whether each run's update was compiled", "ALTER TABLE runs ADD COLUMN compile TEXT"))
+
 LATEST_VERSION = MIGRATIONS[-1][0]
