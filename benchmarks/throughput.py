@@ -126,16 +126,18 @@ def episode_clock(samples: dict[int, list[tuple[float, int]]]) -> Callable[[list
     ``wall_time``: seconds since the run's trainer started, which is when it emits 'started'. That record's
     arrival anchors the run on this machine's clock, so runs of groups in other processes share one time axis;
     the arrival of 'finished' (which carries no wall_time) closes the run at its budget."""
+    from slackrl.records import EpisodeEnded, RunFinished, RunStarted
+
     origin: dict[int, float] = {}
 
     def on_records(records: list) -> None:
         for r in records:
-            if r.kind == "started":
+            if isinstance(r, RunStarted):
                 origin[r.run_id], samples[r.run_id] = time.time(), []
-            elif r.kind == "episode":
-                samples[r.run_id].append((origin[r.run_id] + r.payload["wall_time"], r.payload["env_step"]))
-            elif r.kind == "finished":
-                samples[r.run_id].append((time.time(), r.payload["env_steps"]))
+            elif isinstance(r, EpisodeEnded):
+                samples[r.run_id].append((origin[r.run_id] + r.wall_time, r.env_step))
+            elif isinstance(r, RunFinished):
+                samples[r.run_id].append((time.time(), r.env_steps))
     return on_records
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from slackrl.records import Record
+from slackrl.records import EpisodeEnded, RunFinished, RunRecord, RunStarted
 from slackrl.sweep.scheduler import SweepSummary
 from slackrl.store.writer import RunRow
 
@@ -40,25 +40,24 @@ class SweepProgress:
         total = sum(r.spec.budget.amount for r in rows)
         self.bar = self.progress.add_task(f"training {len(rows)} runs", total=max(total, 1), unit=unit, latest="")
 
-    def update(self, records: list[Record]) -> None:
+    def update(self, records: list[RunRecord]) -> None:
         if self.bar is None:
             return
         for record in records:
             row = self.runs.get(record.run_id)
             if row is None:
                 continue
-            if record.kind == "started":
-                start = record.payload.get("resumed_from_episode") or 0
-                self.done[record.run_id] = record.payload.get("env_steps", 0) if row.spec.budget.unit == "steps" else start
-            elif record.kind == "episode":
+            if isinstance(record, RunStarted):
+                start = record.resumed_from_episode or 0
+                self.done[record.run_id] = record.env_steps if row.spec.budget.unit == "steps" else start
+            elif isinstance(record, EpisodeEnded):
                 self.episodes += 1
-                p = record.payload
-                now = p["env_step"] if row.spec.budget.unit == "steps" else p["episode"] + 1
+                now = record.env_step if row.spec.budget.unit == "steps" else record.episode + 1
                 delta = now - self.done.get(record.run_id, 0)
                 self.done[record.run_id] = now
-                latest = f"ep {self.episodes} · {row.spec.task} {row.spec.method}/s{row.spec.seed} R={p['episode_return']:.1f}"
+                latest = f"ep {self.episodes} · {row.spec.task} {row.spec.method}/s{row.spec.seed} R={record.episode_return:.1f}"
                 self.progress.update(self.bar, advance=max(delta, 0), latest=latest)
-            elif record.kind == "finished":  # a steps budget ends mid-episode: count the unrecorded tail
+            elif isinstance(record, RunFinished):  # a steps budget ends mid-episode: count the unrecorded tail
                 delta = row.spec.budget.amount - self.done.get(record.run_id, 0)
                 self.done[record.run_id] = row.spec.budget.amount
                 self.progress.update(self.bar, advance=max(delta, 0))

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 from slackrl.errors import SlackrlError
-from slackrl.records import Record
+from slackrl.records import EpisodeEnded, RunFailed, RunFinished, RunInterrupted, RunRecord, RunStarted
 
 EPISODE_TAGS: dict[str, str] = {
     "episode_return": "charts/episodic_return",
@@ -134,15 +134,15 @@ class LiveTensorBoard:
             self.open[run_id] = RunEvents(self.out_dir / self.folders[run_id])
         return self.open[run_id]
 
-    def update(self, records: list[Record]) -> None:
+    def update(self, records: list[RunRecord]) -> None:
         for record in records:
             if record.run_id not in self.folders:
                 continue
-            if record.kind == "started" and record.payload.get("resumed_from_episode"):
-                self._events(record.run_id).restart(record.payload.get("env_steps", 0))
-            elif record.kind == "episode":
-                self._events(record.run_id).scalars(record.payload["env_step"], episode_scalars(record.payload))
-            elif record.kind in ("finished", "failed", "interrupted") and record.run_id in self.open:
+            if isinstance(record, RunStarted) and record.resumed_from_episode:
+                self._events(record.run_id).restart(record.env_steps)
+            elif isinstance(record, EpisodeEnded):
+                self._events(record.run_id).scalars(record.env_step, episode_scalars(vars(record)))
+            elif isinstance(record, (RunFinished, RunFailed, RunInterrupted)) and record.run_id in self.open:
                 self.open.pop(record.run_id).close()
 
     def close(self) -> None:

@@ -5,6 +5,7 @@ The real multi-node cluster is tests/test_ray_cluster.py."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import socket
 import sqlite3
@@ -21,7 +22,7 @@ from slackrl.cli import app
 from slackrl.config import build_config
 from slackrl.errors import ConfigError, SlackrlError
 from slackrl.experiments import Budget, Experiment
-from slackrl.records import ListSink, Record
+from slackrl.records import CheckpointSaved, EpisodeEnded, ListSink, RunFailed, RunFinished, RunStarted
 from slackrl.storage import check_storage_folder, place_marker
 from slackrl.store import StoreWriter, connect
 from slackrl.store import filesystem
@@ -60,8 +61,8 @@ def test_the_writer_writes_the_policy_that_arrives_inside_the_finished_record(tm
     spec = GroupSpec("Pendulum-v1", tiny_config, Budget("steps", 60), (MemberSpec(1, "sac", 0),), str(tmp_path / "w"))
     sink = ListSink()
     train_group(spec, sink)
-    (finished,) = sink.of_kind("finished")
-    assert isinstance(finished.payload["policy"], bytes) and "policy_path" not in finished.payload
+    (finished,) = sink.of_type(RunFinished)
+    assert isinstance(finished.policy, bytes) and finished.policy_path is None
     assert not (tmp_path / "w" / "policies").exists()  # the worker wrote no file of its own
 
     driver = tmp_path / "driver"
@@ -69,10 +70,10 @@ def test_the_writer_writes_the_policy_that_arrives_inside_the_finished_record(tm
     experiment = Experiment("p", ("Pendulum-v1",), ("sac",), (0,), Budget("steps", 60), overrides=TINY)
     (row,) = StoreWriter(conn).register(experiment, experiment.runs())
     writer = StoreWriter(conn, file_prefix="d-")
-    writer.write([Record("started", row.run_id, {}), Record("finished", row.run_id, finished.payload)])
+    writer.write([RunStarted(row.run_id), dataclasses.replace(finished, run_id=row.run_id)])
     (policy_path,) = conn.execute("SELECT policy_path FROM runs").fetchone()
     assert Path(policy_path) == (driver / "policies" / f"d-run-{row.run_id}.pt").absolute()
-    assert Path(policy_path).read_bytes() == finished.payload["policy"]
+    assert Path(policy_path).read_bytes() == finished.policy
     assert load_policy(policy_path).task == "Pendulum-v1"
     conn.close()
 
@@ -87,8 +88,8 @@ def test_a_policy_that_cannot_be_written_fails_its_run_and_keeps_its_checkpoint(
     ckpt.parent.mkdir()
     ckpt.write_bytes(b"checkpoint")
     writer = StoreWriter(conn, results_dir=blocked, storage=tmp_path)
-    writer.write([Record("started", row.run_id, {}), Record("checkpoint", row.run_id, {"path": str(ckpt), "episode": 1}),
-                  Record("finished", row.run_id, {"policy": b"weights", "episodes": 2, "env_steps": 60})])
+    writer.write([RunStarted(row.run_id), CheckpointSaved(row.run_id, path=str(ckpt), episode=1),
+                  RunFinished(row.run_id, policy=b"weights", episodes=2, env_steps=60)])
     status, error, checkpoint = conn.execute("SELECT status, error, checkpoint_path FROM runs").fetchone()
     assert status == "failed" and "its policy could not be written" in error and str(blocked) in error
     assert checkpoint == str(ckpt) and ckpt.is_file()  # --retry-failed resumes from it
@@ -154,9 +155,9 @@ def test_a_worker_that_cannot_reach_storage_fails_every_member_at_once(tmp_path)
                                      (tmp_path, "s1", "is not the driver's folder")]:
         sink = ListSink()
         train_group(GroupSpec("Pendulum-v1", config, Budget("episodes", 2), members, str(storage), "", sweep), sink)
-        failed = sink.of_kind("failed")
-        assert sorted(r.run_id for r in failed) == [1, 2] and sink.of_kind("episode") == []
-        assert all(expected in r.payload["error"] and r.payload["error"].startswith("--storage") for r in failed)
+        failed = sink.of_type(RunFailed)
+        assert sorted(r.run_id for r in failed) == [1, 2] and sink.of_type(EpisodeEnded) == []
+        assert all(expected in r.error and r.error.startswith("--storage") for r in failed)
     assert not (tmp_path / "not-mounted").exists()  # never created on the worker: it would hide a missing mount
 
 
@@ -167,25 +168,25 @@ def test_a_restarted_group_resumes_from_the_newest_checkpoint_of_its_own_sweep_o
     member = MemberSpec(1, "sac", 0)
     sink = ListSink()
     train_group(GroupSpec("Pendulum-v1", config, Budget("episodes", 3), (member,), str(tmp_path), "", "first"), sink)
-    assert [r.payload["episode"] for r in sink.of_kind("checkpoint")] == [1, 2]  # both files stay (no writer here)
-    assert load_checkpoint(artifacts.checkpoint_path(tmp_path, "", 1, 2))["sweep"] == "first"
+    assert [r.episode for r in sink.of_type(CheckpointSaved)] == [1, 2]  # both files stay (no writer here)
+    assert load_checkpoint(artifacts.checkpoint_path(tmp_path, "", 1, 2)).sweep == "first"
 
-    def started_from(sweep: str, checkpoint: str | None = None) -> Record:
+    def started_from(sweep: str, checkpoint: str | None = None) -> RunStarted:
         place_marker(tmp_path, sweep)
         out = ListSink()
         train_group(GroupSpec("Pendulum-v1", config, Budget("episodes", 3), (MemberSpec(1, "sac", 0, checkpoint),),
                               str(tmp_path), "", sweep), out)
-        assert out.of_kind("finished"), out.records
-        return out.of_kind("started")[0]
+        assert out.of_type(RunFinished), out.records
+        return out.of_type(RunStarted)[0]
 
     again = started_from("first")  # Ray's retry of the same dispatch: the newest file it wrote
-    assert again.payload["resumed_from_episode"] == 2
-    assert again.payload["checkpoint"] == str(artifacts.checkpoint_path(tmp_path, "", 1, 2))
+    assert again.resumed_from_episode == 2
+    assert again.checkpoint == str(artifacts.checkpoint_path(tmp_path, "", 1, 2))
     fresh = started_from("second")  # another sweep: only what its driver named (here nothing)
-    assert fresh.payload["resumed_from_episode"] is None
+    assert fresh.resumed_from_episode is None
     # a third sweep that names episode 1: episode 2's file (the second sweep's now) is not its own
     named = started_from("third", str(artifacts.checkpoint_path(tmp_path, "", 1, 1)))
-    assert named.payload["resumed_from_episode"] == 1
+    assert named.resumed_from_episode == 1
 
 
 # ----------------------------------------------------------------------------- heartbeat on a timer
@@ -216,10 +217,9 @@ def test_an_episode_no_longer_refreshes_the_heartbeat(tmp_path):
     experiment = Experiment("h", ("Pendulum-v1",), ("sac",), (0,), Budget("steps", 60), overrides=TINY)
     (row,) = StoreWriter(conn).register(experiment, experiment.runs())
     writer = StoreWriter(conn)
-    writer.write([Record("started", row.run_id, {"node": "n1"})])
+    writer.write([RunStarted(row.run_id, node="n1")])
     conn.execute("UPDATE runs SET heartbeat_at = '2000-01-01T00:00:00+00:00'")
-    writer.write([Record("episode", row.run_id, dict(episode=0, env_step=10, episode_return=-1.0, length=10,
-                                                      wall_time=0.1))])
+    writer.write([EpisodeEnded(row.run_id, episode=0, env_step=10, episode_return=-1.0, length=10, wall_time=0.1)])
     assert conn.execute("SELECT heartbeat_at, node FROM runs").fetchone() == ("2000-01-01T00:00:00+00:00", "n1")
     conn.close()
 

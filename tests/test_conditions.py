@@ -23,7 +23,7 @@ from slackrl.errors import ConfigError
 from slackrl.evaluation.driver import run_eval
 from slackrl.evaluation.episodes import episode_seed, evaluate_policy
 from slackrl.experiments import Budget, Experiment, TaskSettings, load_experiments
-from slackrl.records import Record
+from slackrl.records import RunFinished, RunStarted
 from slackrl.report import build_report
 from slackrl.report import conditions as table1
 from slackrl.store import StoreWriter, connect
@@ -64,7 +64,7 @@ def tested_db(tmp_path_factory):
         actor.reset_parameters([torch.Generator().manual_seed(row.run_id)])
         policy = tensor_bytes(policy_blob(actor.state_dict(), config, SHORT, info.obs_dim, info.act_dim,
                                           info.action_low, info.action_high))
-        writer.write([Record("started", row.run_id, {}), Record("finished", row.run_id, {"policy": policy})])
+        writer.write([RunStarted(row.run_id), RunFinished(row.run_id, policy=policy)])
     conn.close()
     summary = run_eval(db, "cond", workers=1)
     assert summary.errors == {}
@@ -170,7 +170,7 @@ def test_the_task_revision_is_part_of_a_runs_identity(tested_db, tmp_path):
     before = [dataclasses.replace(spec, task_revision=0) for spec in experiment.runs()]  # as revision 0 stored them
     old_rows = writer.register(experiment, before, validate_experiment(experiment))
     for row in old_rows:
-        writer.write([Record("started", row.run_id, {}), Record("finished", row.run_id, {"policy_path": "p.pt"})])
+        writer.write([RunStarted(row.run_id), RunFinished(row.run_id, policy_path="p.pt")])
     rows = writer.register(experiment, experiment.runs())
     conn.close()
     assert {r.status for r in rows} == {"pending"}  # trained anew, not adopted

@@ -22,7 +22,7 @@ from slackrl.errors import ConfigError, TaskError
 from slackrl.evaluation.driver import run_eval
 from slackrl.evaluation.episodes import evaluate_policy, perturb_discrete, policy_act, run_episode
 from slackrl.experiments import Budget, Experiment, TaskSettings, config_hash
-from slackrl.records import ListSink
+from slackrl.records import CheckpointSaved, EpisodeEnded, ListSink, RunFinished
 from slackrl.report import build_report
 from slackrl.store import StoreWriter, connect, results
 from slackrl.sweep.scheduler import SweepOptions, run_experiment, validate_experiment
@@ -372,19 +372,19 @@ def test_a_resumed_discrete_run_equals_the_uninterrupted_one(tmp_path, one_torch
 
     def episodes(sink: ListSink) -> dict[int, list[dict]]:
         out: dict[int, list[dict]] = {}
-        for r in sink.of_kind("episode"):
-            out.setdefault(r.run_id, []).append({k: v for k, v in r.payload.items() if k != "wall_time"})
+        for r in sink.of_type(EpisodeEnded):
+            out.setdefault(r.run_id, []).append({k: v for k, v in vars(r).items() if k != "wall_time"})
         return out
 
     whole = ListSink()
     train_group(GroupSpec("CartPole-v1", config, Budget("episodes", 6), members, str(tmp_path)), whole)
-    saved = {r.run_id: r.payload["path"] for r in whole.of_kind("checkpoint") if r.payload["episode"] == 3}
+    saved = {r.run_id: r.path for r in whole.of_type(CheckpointSaved) if r.episode == 3}
     assert set(saved) == {1, 2}
     resumed = ListSink()
     (tmp_path / "again").mkdir()  # --storage must exist
     again = tuple(MemberSpec(m.run_id, m.method, m.seed, saved[m.run_id]) for m in members)
     train_group(GroupSpec("CartPole-v1", config, Budget("episodes", 6), again, str(tmp_path / "again")), resumed)
-    assert len(resumed.of_kind("finished")) == 2
+    assert len(resumed.of_type(RunFinished)) == 2
     for run_id in (1, 2):
         assert len(episodes(resumed)[run_id]) == 3
         np.testing.assert_equal(episodes(resumed)[run_id], episodes(whole)[run_id][3:])

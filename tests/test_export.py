@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 from slackrl import results
 from slackrl.cli import app
 from slackrl.experiments import Budget, Experiment
-from slackrl.records import Record, TaskFacts
+from slackrl.records import EpisodeEnded, RunFinished, RunStarted, TaskFacts
 from slackrl.store import StoreWriter, connect
 
 runner = CliRunner()
@@ -34,9 +34,9 @@ def db(tmp_path_factory):
     writer = StoreWriter(conn)
     experiment = Experiment("x", ("Pendulum-v1",), ("sac", "slack"), (0,), Budget("steps", 200))
     for row in writer.register(experiment, experiment.runs(), {"Pendulum-v1": TaskFacts(1, "Other")}):
-        writer.write([Record("started", row.run_id, {}),
-                      *[Record("episode", row.run_id, _episode(row.spec.method, i)) for i in range(5)],
-                      Record("finished", row.run_id, {"policy_path": f"p{row.run_id}.pt"})])
+        writer.write([RunStarted(row.run_id),
+                      *[EpisodeEnded(row.run_id, **_episode(row.spec.method, i)) for i in range(5)],
+                      RunFinished(row.run_id, policy_path=f"p{row.run_id}.pt")])
         writer.add_test_set(row.run_id, "deterministic", 0.0, 0.0, [(10.0 + k, 200, 0.3) for k in range(3)])
     # a test condition of a task that reports episode metrics: its own kind, a metric column
     writer.add_test_set(1, "weight", 0.0, 0.0, [(5.0, 200, 0.2, 1.5), (6.0, 200, 0.25, 2.5)], "",

@@ -10,7 +10,7 @@ from slackrl.config import build_config
 from slackrl.experiments import Budget
 from slackrl.evaluation.episodes import evaluate_policy
 from slackrl.train.policy import load_policy_bytes
-from slackrl.records import ListSink
+from slackrl.records import ListSink, RunFailed, RunFinished
 from slackrl.train.trainer import GroupSpec, MemberSpec, train_group
 
 
@@ -21,8 +21,8 @@ def train_and_test(task: str, steps: int, config, tmp_path) -> dict[str, float]:
     spec = GroupSpec(task, config, Budget("steps", steps), (MemberSpec(1, "sac", 0), MemberSpec(2, "slack", 0)),
                      str(tmp_path))
     train_group(spec, sink)
-    finished = {r.run_id: r.payload["policy"] for r in sink.of_kind("finished")}
-    assert set(finished) == {1, 2}, [r.payload for r in sink.of_kind("failed")]
+    finished = {r.run_id: r.policy for r in sink.of_type(RunFinished)}
+    assert set(finished) == {1, 2}, [r.error for r in sink.of_type(RunFailed)]
     out = {}
     for run_id, method in ((1, "sac"), (2, "slack")):
         rows = evaluate_policy(load_policy_bytes(finished[run_id], f"run {run_id}'s policy"), 0, 10, "deterministic")

@@ -172,7 +172,7 @@ def test_trainer_stores_truncation_as_not_terminal_and_termination_as_terminal(t
     import dataclasses
 
     from slackrl.experiments import Budget
-    from slackrl.records import ListSink
+    from slackrl.records import EpisodeEnded, ListSink
     from slackrl.train.trainer import GroupSpec, GroupTrainer, MemberSpec
 
     config = dataclasses.replace(tiny_config, learning_starts=10_000)  # no updates: just the rollout
@@ -181,12 +181,12 @@ def test_trainer_stores_truncation_as_not_terminal_and_termination_as_terminal(t
     trainer = GroupTrainer(GroupSpec("Pendulum-v1", config, Budget("steps", 400), (MemberSpec(1, "sac", 0),), str(tmp_path)), sink)
     trainer.run()
     assert int(trainer.buffer.size[0]) == 400 and float(trainer.buffer.transitions(0).term.sum()) == 0.0
-    assert [r.payload["length"] for r in sink.of_kind("episode")] == [200, 200]
+    assert [r.length for r in sink.of_type(EpisodeEnded)] == [200, 200]
     # Hopper under random actions falls over: terminations are stored as terminal, at episode ends only
     sink = ListSink()
     trainer = GroupTrainer(GroupSpec("Hopper-v4", config, Budget("episodes", 3), (MemberSpec(1, "sac", 0),), str(tmp_path)), sink)
     trainer.run()
-    lengths = [r.payload["length"] for r in sink.of_kind("episode")]
+    lengths = [r.length for r in sink.of_type(EpisodeEnded)]
     ends = np.cumsum(lengths) - 1
     term = trainer.buffer.transitions(0).term.numpy()
     assert len(term) == sum(lengths)

@@ -13,7 +13,7 @@ from slackrl.config import build_config
 from slackrl.experiments import Budget
 from slackrl.algo.discrete import DiscreteLearner
 from slackrl.algo.learner import Learner
-from slackrl.records import ListSink
+from slackrl.records import EpisodeEnded, ListSink
 from slackrl.train.trainer import GroupSpec, MemberSpec, train_group
 
 OBS, ACT = 3, 1
@@ -134,7 +134,7 @@ def _episode_payloads(config, seed: int, tmp_path) -> list[dict]:
     spec = GroupSpec("Pendulum-v1", config, Budget("episodes", 3),
                      (MemberSpec(1, "slack", seed), MemberSpec(2, "sac", seed + 1)), str(tmp_path))
     train_group(spec, sink)
-    return [{k: v for k, v in r.payload.items() if k != "wall_time"} | {"run": r.run_id} for r in sink.of_kind("episode")]
+    return [{k: v for k, v in vars(r).items() if k != "wall_time"} | {"run": r.run_id} for r in sink.of_type(EpisodeEnded)]
 
 
 @pytest.mark.slow

@@ -82,9 +82,9 @@ def test_auto_is_the_default_and_the_hash_covers_what_was_asked():
 
 
 def _finish(writer: StoreWriter, run_id: int) -> None:
-    from slackrl.records import Record
+    from slackrl.records import RunFinished, RunStarted
 
-    writer.write([Record("started", run_id, {"precision": "fp32"}), Record("finished", run_id, {"policy_path": "p.pt"})])
+    writer.write([RunStarted(run_id, precision="fp32"), RunFinished(run_id, policy_path="p.pt")])
 
 
 def test_finished_runs_of_the_old_fp32_default_are_not_trained_again():

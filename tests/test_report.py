@@ -17,7 +17,7 @@ from scipy import ndimage
 
 from slackrl.experiments import Budget, Experiment
 from slackrl.errors import SlackrlError
-from slackrl.records import Record, TaskFacts
+from slackrl.records import EpisodeEnded, RunFailed, RunFinished, RunStarted, TaskFacts
 from slackrl.report import build_report, default_out_dir, parse_formats
 from slackrl.report import data as rdata
 from slackrl.report import tables
@@ -47,15 +47,15 @@ def episode_payload(task: str, method: str, seed: int, ep: int, rng: np.random.G
 
 def write_run(writer: StoreWriter, run_id: int, task: str, method: str, seed: int, n: int, status: str,
               rng: np.random.Generator, offset: float = 0.0) -> None:
-    records = [Record("started", run_id, {})]
+    records = [RunStarted(run_id)]
     for ep in range(n):
         payload = episode_payload(task, method, seed, ep, rng)
         payload["episode_return"] += offset
-        records.append(Record("episode", run_id, payload))
+        records.append(EpisodeEnded(run_id, **payload))
     if status == "finished":
-        records.append(Record("finished", run_id, {"policy_path": f"/tmp/policy_{run_id}.pt"}))
+        records.append(RunFinished(run_id, policy_path=f"/tmp/policy_{run_id}.pt"))
     elif status == "failed":
-        records.append(Record("failed", run_id, {"error": "non-finite critic_loss by env step 2400 (episode 12)\ntrace"}))
+        records.append(RunFailed(run_id, error="non-finite critic_loss by env step 2400 (episode 12)\ntrace"))
     writer.write(records)
 
 
@@ -431,10 +431,10 @@ def test_runs_with_only_warm_up_episodes_report_without_an_ln_pi_curve(tmp_path)
     warm = Experiment("warm", ("Pendulum-v1",), ("sac", "slack"), (0,), Budget("episodes", 2))
     rng = np.random.default_rng(0)
     for row in writer.register(warm, warm.runs(), KNOWN_TASKS):
-        records = [Record("started", row.run_id, {})]
+        records = [RunStarted(row.run_id)]
         for ep in range(2):
-            records.append(Record("episode", row.run_id, {**episode_payload("Pendulum-v1", row.spec.method, 0, ep, rng),
-                                                           "log_pi": None, "delta": None}))
+            records.append(EpisodeEnded(row.run_id, **{**episode_payload("Pendulum-v1", row.spec.method, 0, ep, rng),
+                                                            "log_pi": None, "delta": None}))
         writer.write(records)
     conn.close()
     result = build_report(tmp_path / "w.db", "warm", out_dir=tmp_path / "out", reps=REPS)

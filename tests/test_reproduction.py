@@ -10,7 +10,7 @@ import pytest
 import scipy.stats
 
 from slackrl.experiments import Budget, Experiment
-from slackrl.records import Record, TaskFacts
+from slackrl.records import EpisodeEnded, RunFinished, RunStarted, TaskFacts
 from slackrl.report import data as rdata
 from slackrl.report import reproduction, tables
 from slackrl.store import StoreWriter, connect
@@ -33,15 +33,14 @@ def _make_db(path: Path) -> Path:
     for row in writer.register(experiment, experiment.runs(), FACTS):
         task, method, seed = row.spec.task, row.spec.method, row.spec.seed
         slack = method == "slack"
-        records = [Record("started", row.run_id, {})]
+        records = [RunStarted(row.run_id)]
         for ep in range(EPISODES):
             log_pi = (0.5 + 1.5 * rng.standard_normal()) if slack else 3.0 + 0.05 * rng.standard_normal()
-            records.append(Record("episode", row.run_id, {
-                "episode": ep, "env_step": (ep + 1) * STEPS_PER_EPISODE, "episode_return": 10.0 * ep, "length": 50,
-                "log_pi": log_pi, "action_norm": 0.5, "alpha": 0.1, "delta": 1.0 if slack else None,
-                "critic_loss": 1.0, "actor_loss": 1.0, "alpha_loss": 0.1, "delta_loss": 0.1 if slack else None,
-                "wall_time": float(ep)}))
-        records.append(Record("finished", row.run_id, {"policy_path": f"/tmp/p{row.run_id}.pt"}))
+            records.append(EpisodeEnded(
+                row.run_id, episode=ep, env_step=(ep + 1) * STEPS_PER_EPISODE, episode_return=10.0 * ep, length=50,
+                log_pi=log_pi, action_norm=0.5, alpha=0.1, delta=1.0 if slack else None, critic_loss=1.0,
+                actor_loss=1.0, alpha_loss=0.1, delta_loss=0.1 if slack else None, wall_time=float(ep)))
+        records.append(RunFinished(row.run_id, policy_path=f"/tmp/p{row.run_id}.pt"))
         writer.write(records)
         norm = (0.4 if slack else 0.6) if task == "Hopper-v4" else (0.7 if slack else 0.6)
         ret = 200.0 + (7.0 if slack else 10.0) * (seed - 1) + 0.1 * rng.standard_normal()

@@ -25,7 +25,7 @@ from typer.testing import CliRunner
 
 from slackrl.cli import app
 from slackrl.experiments import Budget, Experiment
-from slackrl.records import Record
+from slackrl.records import CheckpointSaved, EpisodeEnded, Record, RunFinished, RunRecord, RunStarted
 from slackrl.sweep.scheduler import SweepOptions, SweepSummary, claim_runs, owner_alive, plan_groups, run_experiment
 from slackrl.store import StoreWriter, connect
 from slackrl.train.trainer import train_group
@@ -312,18 +312,18 @@ def test_records_lost_in_flight_resume_from_the_recorded_checkpoint(tmp_path, on
     claimed = claim_runs(conn, rows, dead_owner, False, SweepSummary("inflight"))
     (group,) = plan_groups(claimed, 1, str(tmp_path))
     stop = threading.Event()
-    emitted: list[Record] = []
+    emitted: list[RunRecord] = []
 
     class Sink:
-        def emit(self, record: Record) -> None:
+        def emit(self, record: RunRecord) -> None:
             emitted.append(record)
-            if record.kind == "checkpoint" and record.payload["episode"] == 2:
+            if isinstance(record, CheckpointSaved) and record.episode == 2:
                 stop.set()  # the worker goes on no further
 
     train_group(group, Sink(), "cpu", stop)
-    kinds = [(r.kind, r.payload.get("episode")) for r in emitted]
+    kinds = [(r.wire_kind, getattr(r, "episode", None)) for r in emitted]
     assert kinds[:5] == [("started", None), ("episode", 0), ("checkpoint", 1), ("episode", 1), ("checkpoint", 2)]
-    lost_episode_1 = emitted[3].payload
+    lost_episode_1 = emitted[3]
     writer.write(emitted[:3])  # the driver got 'started', episode 0 and the first checkpoint, then died
     conn.close()
     assert read_runs(db)[group.members[0].run_id]["checkpoint_episode"] == 1
@@ -332,7 +332,7 @@ def test_records_lost_in_flight_resume_from_the_recorded_checkpoint(tmp_path, on
     assert summary.trained == [group.members[0].run_id] and summary.failed == {}
     episodes = check_db(db)[group.members[0].run_id]
     assert len(episodes) == 3
-    assert episodes[1][3] == lost_episode_1["episode_return"]  # episode 1 redone exactly, from the checkpoint at 1
+    assert episodes[1][3] == lost_episode_1.episode_return  # episode 1 redone exactly, from the checkpoint at 1
     assert read_runs(db)[group.members[0].run_id]["status"] == "finished"
     assert sorted(p.name for p in (tmp_path / "checkpoints").glob("*")) == []
 
@@ -353,31 +353,30 @@ def test_writer_checkpoint_bookkeeping(tmp_path):
         path.write_bytes(b"state")
         return str(path)
 
-    def episode(i: int) -> Record:
-        return Record("episode", rid, {"episode": i, "env_step": 10 * (i + 1), "episode_return": -float(i),
-                                       "length": 10, "wall_time": 1.0})
+    def episode(i: int) -> EpisodeEnded:
+        return EpisodeEnded(rid, episode=i, env_step=10 * (i + 1), episode_return=-float(i), length=10, wall_time=1.0)
 
     def stored() -> tuple:
         return conn.execute("SELECT checkpoint_path, checkpoint_episode FROM runs WHERE run_id = ?", (rid,)).fetchone()
 
     c2 = ckpt(2)
-    writer.write([Record("checkpoint", rid, {"path": c2, "episode": 2})])
+    writer.write([CheckpointSaved(rid, path=c2, episode=2)])
     # a session resumes from episode 2, then saves at 4 and 6: 4 is superseded, 2 (where it started) stays
-    writer.write([Record("started", rid, {"resumed_from_episode": 2, "checkpoint": c2, "env_steps": 20}),
+    writer.write([RunStarted(rid, resumed_from_episode=2, checkpoint=c2, env_steps=20),
                   *[episode(i) for i in range(4)]])
     c4 = ckpt(4)
-    writer.write([Record("checkpoint", rid, {"path": c4, "episode": 4}), episode(4), episode(5)])
+    writer.write([CheckpointSaved(rid, path=c4, episode=4), episode(4), episode(5)])
     c6 = ckpt(6)
-    writer.write([Record("checkpoint", rid, {"path": c6, "episode": 6})])
+    writer.write([CheckpointSaved(rid, path=c6, episode=6)])
     assert stored() == (c6, 6)
     assert Path(c2).exists() and not Path(c4).exists() and Path(c6).exists()
     # a batch that fails rolls back and deletes nothing
     c8 = ckpt(8)
-    with pytest.raises(ValueError, match="record kind .no-such-kind."):
-        writer.write([Record("checkpoint", rid, {"path": c8, "episode": 8}), Record("no-such-kind", rid)])
+    with pytest.raises(ValueError, match="not a record: Record"):
+        writer.write([CheckpointSaved(rid, path=c8, episode=8), Record("no-such-kind", rid)])
     assert stored() == (c6, 6) and Path(c6).exists()
     # the job is retried from its first checkpoint (episode 2): rows from 2 on go, and the database names c2 again
-    writer.write([Record("started", rid, {"resumed_from_episode": 2, "checkpoint": c2, "env_steps": 20})])
+    writer.write([RunStarted(rid, resumed_from_episode=2, checkpoint=c2, env_steps=20)])
     assert stored() == (c2, 2)
     assert Path(c2).exists() and not Path(c6).exists()
     assert [r[0] for r in conn.execute("SELECT episode FROM episodes WHERE run_id = ?", (rid,))] == [0, 1]
@@ -385,8 +384,8 @@ def test_writer_checkpoint_bookkeeping(tmp_path):
     (folder / f".run-{rid}-ep6.pt.4242.tmp").write_bytes(b"half")
     (folder / f"run-{rid}1-ep2.pt").write_bytes(b"run {rid}1")
     c4 = ckpt(4)
-    writer.write([Record("checkpoint", rid, {"path": c4, "episode": 4}),
-                  Record("finished", rid, {"policy_path": str(tmp_path / "p.pt"), "episodes": 9, "env_steps": 90})])
+    writer.write([CheckpointSaved(rid, path=c4, episode=4),
+                  RunFinished(rid, policy_path=str(tmp_path / "p.pt"), episodes=9, env_steps=90)])
     assert stored() == (None, None)
     assert sorted(p.name for p in folder.iterdir()) == [f"run-{rid}1-ep2.pt"]  # another run's
     conn.close()
@@ -484,8 +483,8 @@ def test_checkpoints_removed_when_a_run_finishes_unless_kept(tmp_path, one_torch
                             test_episodes=2)
     existed = []
 
-    def watch(records: list[Record]) -> None:
-        existed.extend((r.payload["path"], Path(r.payload["path"]).is_file()) for r in records if r.kind == "checkpoint")
+    def watch(records: list[RunRecord]) -> None:
+        existed.extend((r.path, Path(r.path).is_file()) for r in records if isinstance(r, CheckpointSaved))
 
     plain = tmp_path / "plain"
     summary = run_experiment(experiment, str(plain / "db.sqlite"),

@@ -23,7 +23,7 @@ from slackrl.config import build_config
 from slackrl.errors import SlackrlError, SlackrlWarning
 from slackrl.evaluation.driver import run_eval
 from slackrl.experiments import Budget, Experiment
-from slackrl.records import ListSink, Record
+from slackrl.records import CheckpointSaved, EpisodeEnded, ListSink, RunFailed, RunFinished, RunStarted
 from slackrl.store import StoreWriter, connect
 from slackrl.sweep.scheduler import SweepOptions, run_experiment
 from slackrl.train.checkpoint import load_checkpoint
@@ -101,7 +101,7 @@ def test_eval_of_a_database_naming_a_crafted_policy_runs_nothing(tmp_path):
     (row,) = writer.register(experiment, experiment.runs())
     (tmp_path / "policies").mkdir()
     policy = crafted_file(tmp_path / "policies" / "run-1.pt", marker)
-    writer.write([Record("started", row.run_id, {}), Record("finished", row.run_id, {"policy_path": str(policy)})])
+    writer.write([RunStarted(row.run_id), RunFinished(row.run_id, policy_path=str(policy))])
     writer.conn.close()
     summary = run_eval(str(db), "ev", episodes=2, workers=1)
     assert not marker.exists()
@@ -115,8 +115,8 @@ def test_resuming_from_a_crafted_checkpoint_fails_that_run_and_runs_nothing(tmp_
                      (MemberSpec(1, "sac", 0, str(checkpoint)),), str(tmp_path))
     sink = ListSink()
     GroupTrainer(spec, sink)
-    (failed,) = sink.of_kind("failed")
-    assert not marker.exists() and "was not loaded" in failed.payload["error"]
+    (failed,) = sink.of_type(RunFailed)
+    assert not marker.exists() and "was not loaded" in failed.error
 
 
 def test_damaged_files_give_one_line_each(tmp_path):
@@ -162,7 +162,7 @@ def test_a_checkpoint_of_the_previous_release_resumes(tmp_path, one_torch_thread
                      (MemberSpec(1, "slack", 0, str(FIXTURES / "checkpoint-v1.pt")),), str(tmp_path))
     sink = ListSink()
     trainer = GroupTrainer(spec, sink)
-    assert sink.of_kind("failed") == []
+    assert sink.of_type(RunFailed) == []
     learner = trainer.learner
     for name, value in saved["learner"]["actor"].items():
         torch.testing.assert_close(learner.actor.state_dict()[name][0], value, rtol=0, atol=0)
@@ -171,13 +171,13 @@ def test_a_checkpoint_of_the_previous_release_resumes(tmp_path, one_torch_thread
     assert learner.replay_rngs[0].bit_generator.state == saved["learner"]["replay_rng"]
     assert trainer.progress[0].env_steps == 400 and trainer.progress[0].episodes == 2
     trainer.run()
-    (started,) = sink.of_kind("started")
-    (episode,) = sink.of_kind("episode")
-    (finished,) = sink.of_kind("finished")
-    assert started.payload["resumed_from_episode"] == 2
-    assert (episode.payload["episode"], episode.payload["env_step"], episode.payload["length"]) == (2, 600, 200)
-    assert all(np.isfinite(episode.payload[k]) for k in ("critic_loss", "actor_loss", "alpha_loss", "delta_loss"))
-    assert load_policy_bytes(finished.payload["policy"], "the policy").task == "Pendulum-v1"
+    (started,) = sink.of_type(RunStarted)
+    (episode,) = sink.of_type(EpisodeEnded)
+    (finished,) = sink.of_type(RunFinished)
+    assert started.resumed_from_episode == 2
+    assert (episode.episode, episode.env_step, episode.length) == (2, 600, 200)
+    assert all(np.isfinite(getattr(episode, k)) for k in ("critic_loss", "actor_loss", "alpha_loss", "delta_loss"))
+    assert load_policy_bytes(finished.policy, "the policy").task == "Pendulum-v1"
 
 
 # ----------------------------------------------------------------------------- which files a run owns
@@ -242,8 +242,7 @@ def test_a_row_naming_a_file_that_is_not_the_runs_own_does_not_get_it_deleted(bo
     if spelling == "symlink":  # the run's own name, a link to a file elsewhere: the link goes, the file stays
         target.symlink_to(precious)
     name_in_db(writer.conn, rid, str(target))
-    finished = Record("finished", rid, {"policy_path": str(tmp_path / "policies" / f"run-{rid}.pt"), "episodes": 9,
-                                        "env_steps": 90})
+    finished = RunFinished(rid, policy_path=str(tmp_path / "policies" / f"run-{rid}.pt"), episodes=9, env_steps=90)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         writer.write([finished])
@@ -265,10 +264,10 @@ def test_superseded_and_restarted_checkpoints_outside_the_folder_are_kept(book, 
     own = tmp_path / "checkpoints" / f"run-{rid}-ep6.pt"
     own.write_bytes(b"state")
     with pytest.warns(SlackrlWarning, match="precious.txt in place"):
-        writer.write([Record("checkpoint", rid, {"path": str(own), "episode": 6})])  # supersedes the named file
+        writer.write([CheckpointSaved(rid, path=str(own), episode=6)])  # supersedes the named file
     name_in_db(writer.conn, rid, str(precious))
     with pytest.warns(SlackrlWarning, match="precious.txt in place"):  # a fresh start replaces the named file
-        writer.write([Record("started", rid, {"resumed_from_episode": None, "checkpoint": None, "env_steps": 0})])
+        writer.write([RunStarted(rid, resumed_from_episode=None, checkpoint=None, env_steps=0)])
     assert precious.read_text() == "keep me" and own.exists()
 
 

@@ -10,7 +10,7 @@ import pytest
 from slackrl import results
 from slackrl.experiments import Budget, Experiment
 from slackrl.errors import ConfigError, StoreError
-from slackrl.records import Record
+from slackrl.records import CheckpointSaved, EpisodeEnded, RunFailed, RunFinished, RunStarted
 from slackrl.store import StoreWriter, atomic, connect
 from slackrl.store.db import migrate
 from slackrl.store.schema import LATEST_VERSION, MIGRATIONS
@@ -65,12 +65,12 @@ def test_register_is_idempotent_and_records_flow_into_the_read_api():
     first = writer.register(_experiment(), _experiment().runs())
     second = writer.register(_experiment(), _experiment().runs())
     assert [r.run_id for r in first] == [r.run_id for r in second] == [1, 2, 3, 4]
-    writer.write([Record("started", 1, {}), *[Record("episode", 1, _episode(i)) for i in range(3)]])
-    writer.write([Record("checkpoint", 1, {"path": "/nonexistent/ck.pt", "episode": 2})])
+    writer.write([RunStarted(1), *[EpisodeEnded(1, **_episode(i)) for i in range(3)]])
+    writer.write([CheckpointSaved(1, path="/nonexistent/ck.pt", episode=2)])
     # a resume from the checkpoint at episode 2 replaces the rows from episode 2 on
-    writer.write([Record("started", 1, {"resumed_from_episode": 2}), Record("episode", 1, _episode(2, -5.0)),
-                  Record("finished", 1, {"policy_path": "p.pt"})])
-    writer.write([Record("failed", 1, {"error": "late"})])  # never turns a finished run into a failed one
+    writer.write([RunStarted(1, resumed_from_episode=2, checkpoint="/nonexistent/ck.pt"),
+                  EpisodeEnded(1, **_episode(2, -5.0)), RunFinished(1, policy_path="p.pt")])
+    writer.write([RunFailed(1, error="late")])  # never turns a finished run into a failed one
     runs = results.runs(conn)
     assert list(runs.columns[:10]) == ["run_id", "experiment", "task", "method", "seed", "status", "config",
                                        "started_at", "finished_at", "error"]
@@ -96,7 +96,7 @@ def test_episodes_carry_the_variant_of_their_run():
     experiment = Experiment("v", ("Pendulum-v1",), ("sac",), (0,), Budget("steps", 100),
                             variants={"a": {"lr": 1e-3}, "b": {"lr": 1e-4}})
     rows = writer.register(experiment, experiment.runs())
-    writer.write([Record("episode", r.run_id, _episode(0)) for r in rows])
+    writer.write([EpisodeEnded(r.run_id, **_episode(0)) for r in rows])
     eps = results.episodes(conn, "v")
     assert dict(zip(eps.run_id, eps.variant)) == {r.run_id: r.spec.variant for r in rows} == {1: "a", 2: "b"}
 

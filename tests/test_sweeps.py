@@ -11,7 +11,7 @@ import pytest
 
 from slackrl.config import TrainConfig, build_config
 from slackrl.experiments import Budget, Experiment, RunSpec, TaskSettings, config_hash, load_experiments
-from slackrl.records import Record
+from slackrl.records import CheckpointSaved, EpisodeEnded, RunFinished, RunRecord
 from slackrl.sweep.scheduler import SweepOptions, plan_groups, run_experiment, split_evenly
 from slackrl.store.writer import RunRow
 from tests.dbcheck import assert_contiguous, assert_no_duplicates, integrity, read_episodes, read_runs
@@ -42,20 +42,20 @@ def sweep_experiment(name: str) -> Experiment:
 
 def run_sweep(experiment: Experiment, db: Path, options: SweepOptions):
     """run_experiment, also returning every record the writer got (to check the trainers' own counts)."""
-    seen: list[Record] = []
+    seen: list[RunRecord] = []
     summary = run_experiment(experiment, str(db), options, on_records=seen.extend)
     return summary, seen
 
 
-def check_finished_sweep(experiment: Experiment, db: Path, results_dir: Path, summary, records: list[Record]) -> None:
+def check_finished_sweep(experiment: Experiment, db: Path, results_dir: Path, summary, records: list[RunRecord]) -> None:
     runs = read_runs(db)
     episodes = read_episodes(db)
     assert len(runs) == 8
     assert summary.failed == {} and not summary.interrupted
     assert sorted(summary.finished) == sorted(runs) == sorted(summary.trained)
-    finished = {r.run_id: r.payload for r in records if r.kind == "finished"}
+    finished = {r.run_id: r for r in records if isinstance(r, RunFinished)}
     assert sorted(finished) == sorted(runs)
-    checkpointed = {r.run_id for r in records if r.kind == "checkpoint"}
+    checkpointed = {r.run_id for r in records if isinstance(r, CheckpointSaved)}
     for run_id, run in runs.items():
         assert run["status"] == "finished", run
         assert run["error"] is None
@@ -63,15 +63,15 @@ def check_finished_sweep(experiment: Experiment, db: Path, results_dir: Path, su
         assert run["checkpoint_path"] is None  # removed at the end (no --keep-checkpoints)
         rows = episodes.get(run_id, [])
         assert_contiguous(rows)
-        assert finished[run_id]["episodes"] == len(rows)  # every episode the trainer counted is stored, once
-        assert len([r for r in records if r.run_id == run_id and r.kind == "episode"]) == len(rows)
+        assert finished[run_id].episodes == len(rows)  # every episode the trainer counted is stored, once
+        assert len([r for r in records if r.run_id == run_id and isinstance(r, EpisodeEnded)]) == len(rows)
         if run["task"] == PENDULUM:  # episodes budget: exactly 2 episodes of 200 steps
             assert [r[4] for r in rows] == [200, 200]
             assert [r[2] for r in rows] == [200, 400]
-            assert finished[run_id]["env_steps"] == 400
+            assert finished[run_id].env_steps == 400
             assert run_id in checkpointed
         else:  # steps budget: exactly 300 env steps; every episode completed within them is stored, none past them
-            assert finished[run_id]["env_steps"] == STEPS_BUDGET
+            assert finished[run_id].env_steps == STEPS_BUDGET
             assert len(rows) >= 2  # a barely trained policy topples the pole long before 300 steps
             assert all(0 < r[4] <= INVERTED_MAX_STEPS for r in rows)
             assert rows[-1][2] <= STEPS_BUDGET

@@ -122,7 +122,7 @@ def test_import_sb3_stores_tests_equal_to_sb3s_own_predict(sb3_model, tmp_path):
 
 def test_an_imported_baseline_appears_beside_the_experiments_runs(sb3_model, tmp_path):
     from slackrl.experiments import Budget, Experiment
-    from slackrl.records import Record, TaskFacts
+    from slackrl.records import EpisodeEnded, RunFinished, RunStarted, TaskFacts
     from slackrl.report import data as rdata
     from slackrl.store import StoreWriter, connect
 
@@ -132,9 +132,8 @@ def test_an_imported_baseline_appears_beside_the_experiments_runs(sb3_model, tmp
     writer = StoreWriter(conn)
     experiment = Experiment("mix", ("Pendulum-v1",), ("sac",), (0,), Budget("steps", 100), test_episodes=2)
     (row,) = writer.register(experiment, experiment.runs(), {"Pendulum-v1": TaskFacts(1, "Other")})
-    writer.write([Record("started", 1, {}), Record("episode", 1, {"episode": 0, "env_step": 100, "episode_return": -900.0,
-                                                                  "length": 100, "wall_time": 1.0}),
-                  Record("finished", 1, {"policy_path": "none.pt"})])
+    writer.write([RunStarted(1), EpisodeEnded(1, episode=0, env_step=100, episode_return=-900.0, length=100,
+                                              wall_time=1.0), RunFinished(1, policy_path="none.pt")])
     writer.add_test_set(1, "deterministic", 0.0, 0.0, [(-800.0, 200, 0.5), (-700.0, 200, 0.5)])
     conn.close()
     result = runner.invoke(app, ["eval", "--import-sb3", str(path), "--task", "Pendulum-v1", "--seed", "0",

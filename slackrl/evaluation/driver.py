@@ -19,7 +19,7 @@ from slackrl.evaluation.episodes import EvalRequest, batch_requests
 from slackrl.store.filesystem import check_local_database
 from slackrl.sweep.executors import connect_backend, make_executor
 from slackrl.experiments import baseline_config, config_hash
-from slackrl.records import Record, TaskFacts
+from slackrl.records import RunFailed, RunRecord, TaskFacts, TestFailed, TestSetDone
 from slackrl.train.envs import task_conditions
 from slackrl.sweep.scheduler import default_workers, resolve_device
 from slackrl.store import StoreWriter, connect
@@ -210,13 +210,13 @@ def _test(writer: StoreWriter, db: str, experiment: str | None, episodes: int | 
     jobs = batch_requests(requests, n_workers)
     executor = make_executor(backend, len(jobs), device, 1, address)
 
-    def write(records: list[Record]) -> None:
+    def write(records: list[RunRecord]) -> None:
         writer.write(records)
         for r in records:
-            if r.kind == "test_set":
-                summary.tested.append((r.run_id, r.payload["kind"]))
-            elif r.kind in ("test_failed", "failed"):
-                summary.errors[r.run_id] = r.payload.get("error", "")
+            if isinstance(r, TestSetDone):
+                summary.tested.append((r.run_id, r.kind))
+            elif isinstance(r, (TestFailed, RunFailed)):
+                summary.errors[r.run_id] = r.error
 
     try:
         executor.run(jobs, write)

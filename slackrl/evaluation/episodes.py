@@ -31,7 +31,7 @@ from slackrl.algo.discrete import expected_log_pi
 from slackrl.train.envs import action_norm, env_action, make_env, task_info, task_metrics, task_trace_signals
 from slackrl.errors import ConfigError, SlackrlError
 from slackrl.train.policy import Policy, load_policy, load_policy_bytes
-from slackrl.records import Record, Sink
+from slackrl.records import Sink, TestFailed, TestSetDone
 from slackrl.wrappers import PerturbAction, PerturbDiscreteAction, perturb, perturb_discrete  # noqa: F401 - the rules, re-exported
 
 KIND_STREAM = {"deterministic": 0, "perturbed": 1}
@@ -283,15 +283,15 @@ class EvalJob:
                     done = evaluate_act(act, req.task, req.seed, req.episodes, req.kind, req.p, req.amplitude,
                                         req.perturb_squash or "tanh", env_kwargs=env_kwargs, traced=req.traced)
             except SlackrlError as exc:
-                sink.emit(Record("test_failed", req.run_id, {"error": str(exc)}))
+                sink.emit(TestFailed(req.run_id, error=str(exc)))
                 continue
             except Exception as exc:  # an env error: report it for this run, go on with the rest
-                sink.emit(Record("test_failed", req.run_id, {"error": f"{type(exc).__name__}: {exc}"}))
+                sink.emit(TestFailed(req.run_id, error=f"{type(exc).__name__}: {exc}"))
                 continue
-            sink.emit(Record("test_set", req.run_id, {
-                "kind": req.kind, "p": req.p, "amplitude": req.amplitude, "perturb_squash": req.perturb_squash,
-                "rows": [r.row for r in done], "metrics": [r.metrics for r in done],
-                "traces": {i: r.trace for i, r in enumerate(done) if r.trace is not None}}))
+            sink.emit(TestSetDone(
+                req.run_id, kind=req.kind, p=req.p, amplitude=req.amplitude, perturb_squash=req.perturb_squash,
+                rows=[r.row for r in done], metrics=[r.metrics for r in done],
+                traces={i: r.trace for i, r in enumerate(done) if r.trace is not None}))
 
 
 def batch_requests(requests: Sequence[EvalRequest], jobs: int) -> list[EvalJob]:

@@ -1,6 +1,6 @@
 """The single writer: registers runs and applies trainer records to the database.
 
-Only the driver process holds a StoreWriter; workers only emit :class:`~slackrl.records.Record`.
+Only the driver process holds a StoreWriter; workers only emit the records of :mod:`slackrl.records`.
 """
 
 from __future__ import annotations
@@ -15,14 +15,15 @@ import warnings
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
-from typing import Callable, Iterable, Mapping, Sequence
+from typing import Iterable, Mapping, Sequence
 
 from slackrl import __version__
 from slackrl.artifacts import owned_by_run, policy_path, run_checkpoints
 from slackrl.atomicfile import write_atomic
 from slackrl.errors import SlackrlWarning
 from slackrl.experiments import Experiment, RunSpec, config_hash
-from slackrl.records import Record, TaskFacts
+from slackrl.records import (RECORD_TYPES, CheckpointSaved, EpisodeEnded, RunFailed, RunFinished, RunInterrupted,
+                             RunRecord, RunStarted, TaskFacts, TestFailed, TestSetDone)
 from slackrl.store.db import atomic, now
 
 EPISODE_COLUMNS = (
@@ -274,34 +275,41 @@ class StoreWriter:
         return test_set_id
 
     # ------------------------------------------------------------ records
-    def write(self, records: Sequence[Record]) -> None:
+    def write(self, records: Sequence[RunRecord]) -> None:
         """Apply a batch of records in one transaction."""
         if not records:
             return
         self._unlink_after_commit = []
-        handlers = self._handlers()
         with atomic(self.conn):
             for record in records:
-                if record.kind not in handlers:
-                    raise ValueError(f"record kind {record.kind!r}: expected one of {', '.join(handlers)}")
-                handlers[record.kind](record)
+                self._apply(record)
         # files go only once the database no longer names them (a crash before COMMIT keeps them)
         for run_id, path in dict.fromkeys(self._unlink_after_commit):
             self._remove_run_file(run_id, path)
         self._unlink_after_commit = []
 
-    def _handlers(self) -> dict[str, Callable[[Record], None]]:
-        """Record kind -> what applying it does (the kinds :class:`slackrl.records.Record` lists)."""
-        return {
-            "started": self._on_started,
-            "episode": self._on_episode,
-            "checkpoint": self._on_checkpoint,
-            "finished": self._on_finished,
-            "failed": self._on_failed,
-            "interrupted": self._on_interrupted,
-            "test_set": self._on_test_set,
-            "test_failed": self._on_test_failed,
-        }
+    def _apply(self, record: RunRecord) -> None:
+        """What one record does to the database."""
+        match record:
+            case RunStarted():
+                self._on_started(record)
+            case EpisodeEnded():
+                self._on_episode(record)
+            case CheckpointSaved():
+                self._on_checkpoint(record)
+            case RunFinished():
+                self._on_finished(record)
+            case RunFailed():
+                self._on_failed(record)
+            case RunInterrupted():
+                self._on_interrupted(record)
+            case TestSetDone():
+                self._on_test_set(record)
+            case TestFailed():
+                pass  # reported to the user by the eval driver; nothing is stored
+            case _:
+                raise ValueError(f"not a record: {type(record).__name__} (expected one of"
+                                 f" {', '.join(t.__name__ for t in RECORD_TYPES.values())})")
 
     def _remove_run_file(self, run_id: int, path: str) -> None:
         """Delete one of the run's own files; warn and keep anything else."""
@@ -313,53 +321,54 @@ class StoreWriter:
         warnings.warn(f"run {run_id}: left {path} in place: the database names it, but it is not one of this run's"
                       f" own files in {where}", SlackrlWarning, stacklevel=3)
 
-    def _on_started(self, record: Record) -> None:
-        resumed = record.payload.get("resumed_from_episode")
+    def _on_started(self, record: RunStarted) -> None:
+        resumed = record.resumed_from_episode
         # rows after the checkpoint are replaced by the resumed run; a fresh start replaces them all
         self.conn.execute("DELETE FROM episodes WHERE run_id = ? AND episode >= ?", (record.run_id, resumed or 0))
-        if "checkpoint" in record.payload:
-            # the run's checkpoint is again the one it started from (a retried job may start from an older one
-            # than the database last recorded: that one no longer matches the rows kept)
-            start = record.payload["checkpoint"]
-            self._resumed_from[record.run_id] = start
-            (old,) = self.conn.execute("SELECT checkpoint_path FROM runs WHERE run_id = ?", (record.run_id,)).fetchone()
-            self.conn.execute("UPDATE runs SET checkpoint_path = ?, checkpoint_episode = ? WHERE run_id = ?",
-                              (start, resumed if start else None, record.run_id))
-            if old and old != start:
-                self._unlink_after_commit.append((record.run_id, old))
+        # the run's checkpoint is again the one it started from (a retried job may start from an older one
+        # than the database last recorded: that one no longer matches the rows kept)
+        start = record.checkpoint
+        self._resumed_from[record.run_id] = start
+        (old,) = self.conn.execute("SELECT checkpoint_path FROM runs WHERE run_id = ?", (record.run_id,)).fetchone()
+        self.conn.execute("UPDATE runs SET checkpoint_path = ?, checkpoint_episode = ? WHERE run_id = ?",
+                          (start, resumed if start else None, record.run_id))
+        if old and old != start:
+            self._unlink_after_commit.append((record.run_id, old))
         self.conn.execute(
             "UPDATE runs SET status = 'running', started_at = COALESCE(started_at, ?), heartbeat_at = ?,"
             " error = NULL, precision = COALESCE(?, precision), node = COALESCE(?, node) WHERE run_id = ?",
-            (now(), now(), record.payload.get("precision"), record.payload.get("node"), record.run_id),
+            (now(), now(), record.precision, record.node, record.run_id),
         )
 
-    def _on_episode(self, record: Record) -> None:
-        values = [_finite_or_none(record.payload.get(c)) for c in EPISODE_COLUMNS]
-        values[EPISODE_COLUMNS.index("episode_return")] = record.payload["episode_return"]
+    def _on_episode(self, record: EpisodeEnded) -> None:
+        values = [_finite_or_none(getattr(record, c)) for c in EPISODE_COLUMNS]
+        values[EPISODE_COLUMNS.index("episode_return")] = record.episode_return
         self.conn.execute(
             f"INSERT OR REPLACE INTO episodes (run_id, {', '.join(EPISODE_COLUMNS)}) VALUES"
             f" ({', '.join('?' * (len(EPISODE_COLUMNS) + 1))})",
             (record.run_id, *values),
         )
 
-    def _on_checkpoint(self, record: Record) -> None:
+    def _on_checkpoint(self, record: CheckpointSaved) -> None:
         row = self.conn.execute("SELECT checkpoint_path FROM runs WHERE run_id = ?", (record.run_id,)).fetchone()
         self.conn.execute(
             "UPDATE runs SET checkpoint_path = ?, checkpoint_episode = ? WHERE run_id = ?",
-            (record.payload["path"], record.payload["episode"], record.run_id),
+            (record.path, record.episode, record.run_id),
         )
         old = row[0] if row else None
         # superseded; the file the run started from stays until it finishes, for a retried job to start from
-        if old and old != record.payload["path"] and old != self._resumed_from.get(record.run_id):
+        if old and old != record.path and old != self._resumed_from.get(record.run_id):
             self._unlink_after_commit.append((record.run_id, old))
 
-    def _write_policy(self, record: Record) -> str | None:
-        """Write the policy that travelled inside a ``finished`` record; its path, or None after marking the run failed
+    def _write_policy(self, record: RunFinished) -> str | None:
+        """Write the policy that travelled inside a finished record; its path, or None after marking the run failed
         (its checkpoints stay: ``--retry-failed`` resumes from the last one). A record without bytes names a file
         its trainer wrote itself."""
-        data = record.payload.get("policy")
+        data = record.policy
         if data is None:
-            return record.payload["policy_path"]
+            if record.policy_path is None:
+                raise ValueError(f"finished record of run {record.run_id} carries neither a policy nor its path")
+            return record.policy_path
         path = policy_path(self.results_dir if self.results_dir is not None else "results", self.file_prefix,
                            record.run_id).absolute()
         try:
@@ -367,12 +376,12 @@ class StoreWriter:
                 raise TypeError(f"policy is a {type(data).__name__}, not bytes")
             write_atomic(path, data)
         except (OSError, TypeError) as exc:
-            self._on_failed(Record("failed", record.run_id, {
-                "error": f"trained, but its policy could not be written to {path}: {getattr(exc, 'strerror', None) or exc}"}))
+            self._on_failed(RunFailed(record.run_id, error=f"trained, but its policy could not be written to {path}:"
+                                                           f" {getattr(exc, 'strerror', None) or exc}"))
             return None
         return str(path)
 
-    def _on_finished(self, record: Record) -> None:
+    def _on_finished(self, record: RunFinished) -> None:
         policy = self._write_policy(record)
         if policy is None:
             return
@@ -394,30 +403,25 @@ class StoreWriter:
             (record.run_id, p) for p in dict.fromkeys(known) if kept is None or _resolved(p) != kept
         )
 
-    def _on_failed(self, record: Record) -> None:
+    def _on_failed(self, record: RunFailed) -> None:
         self.conn.execute(
             "UPDATE runs SET status = 'failed', error = ?, owner = NULL, finished_at = ? WHERE run_id = ?"
             " AND status != 'finished'",
-            (record.payload.get("error", "unknown error"), now(), record.run_id),
+            (record.error, now(), record.run_id),
         )
-        if record.payload.get("checkpoint_unreachable"):  # nothing to resume from: --retry-failed starts over
+        if record.checkpoint_unreachable:  # nothing to resume from: --retry-failed starts over
             self.conn.execute("UPDATE runs SET checkpoint_path = NULL, checkpoint_episode = NULL WHERE run_id = ?"
                               " AND status = 'failed'", (record.run_id,))
 
-    def _on_test_set(self, record: Record) -> None:
-        p = record.payload
-        squash = p.get("perturb_squash", "")
-        if not self.has_test_set(record.run_id, p["kind"], p["p"], p["amplitude"], len(p["rows"]), squash):
-            self.add_test_set(record.run_id, p["kind"], p["p"], p["amplitude"], p["rows"], squash,
-                              p.get("metrics", ()), p.get("traces"))
+    def _on_test_set(self, record: TestSetDone) -> None:
+        r = record
+        if not self.has_test_set(r.run_id, r.kind, r.p, r.amplitude, len(r.rows), r.perturb_squash):
+            self.add_test_set(r.run_id, r.kind, r.p, r.amplitude, r.rows, r.perturb_squash, r.metrics, r.traces)
 
-    def _on_test_failed(self, record: Record) -> None:
-        return None  # reported to the user by the eval driver; nothing is stored
-
-    def _on_interrupted(self, record: Record) -> None:
+    def _on_interrupted(self, record: RunInterrupted) -> None:
         self.conn.execute(
             "UPDATE runs SET status = 'interrupted', owner = NULL, error = ? WHERE run_id = ? AND status = 'running'",
-            (record.payload.get("error", "interrupted"), record.run_id),
+            (record.error, record.run_id),
         )
 
 

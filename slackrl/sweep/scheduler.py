@@ -27,7 +27,7 @@ from slackrl.train.envs import TaskInfo, check_task, task_conditions, task_info
 from slackrl.errors import ConfigError, did_you_mean
 from slackrl.storage import check_storage_folder, place_marker
 from slackrl.sweep.executors import connect_backend, make_executor
-from slackrl.records import Record, TaskFacts
+from slackrl.records import RunFailed, RunFinished, RunRecord, TaskFacts
 from slackrl.store import StoreWriter, atomic, connect
 from slackrl.store.db import now
 from slackrl.store.filesystem import check_local_database
@@ -225,7 +225,7 @@ def run_experiment(
     experiment: Experiment,
     db_path: str,
     options: SweepOptions,
-    on_records: Callable[[list[Record]], None] | None = None,
+    on_records: Callable[[list[RunRecord]], None] | None = None,
     on_plan: Callable[[list[RunRow]], None] | None = None,
 ) -> SweepSummary:
     """Train every unfinished run of ``experiment``; records are written to ``db_path`` as they arrive."""
@@ -259,13 +259,13 @@ def run_experiment(
         threads = worker_threads(options.backend, workers, device)
         executor = make_executor(options.backend, workers, device, threads, options.address)
 
-        def write(records: list[Record]) -> None:
+        def write(records: list[RunRecord]) -> None:
             writer.write(records)
             for record in records:
-                if record.kind == "finished":
+                if isinstance(record, RunFinished):
                     summary.finished.append(record.run_id)
-                elif record.kind == "failed":
-                    summary.failed[record.run_id] = record.payload.get("error", "")
+                elif isinstance(record, RunFailed):
+                    summary.failed[record.run_id] = record.error
             if on_records:
                 on_records(records)
 

@@ -11,6 +11,7 @@ the first format, written by earlier releases, are of the same kind and resume u
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -124,15 +125,48 @@ def load_learner_member_state(learner: Learner, j: int, state: dict[str, Any]) -
     learner.uniform_rngs[j].bit_generator.state = state["uniform_rng"]
 
 
-def save_checkpoint(path: Path, blob: dict[str, Any]) -> None:
+@dataclass(frozen=True)
+class MemberCheckpoint:
+    """One member's saved training state: what resuming it needs."""
+
+    run_id: int
+    sweep: str
+    """The dispatch that wrote it (see :attr:`slackrl.train.trainer.GroupSpec.sweep`)."""
+    learner: dict[str, Any]
+    """:func:`learner_member_state`."""
+    buffer: dict[str, Any]
+    """The member's replay buffer slice (:meth:`slackrl.algo.buffer.ReplayBuffer.member_state`)."""
+    env_steps: int
+    episodes: int
+    wall_time: float
+    env_rng: dict[str, Any]
+    """The environment's numpy bit-generator state."""
+
+    def to_blob(self) -> dict[str, Any]:
+        """The file's content (the layout of :data:`CHECKPOINT_FORMAT`)."""
+        return {"format": CHECKPOINT_FORMAT, "run_id": self.run_id, "sweep": self.sweep, "learner": self.learner,
+                "buffer": self.buffer, "env_rng": self.env_rng,
+                "progress": {"env_steps": self.env_steps, "episodes": self.episodes, "wall_time": self.wall_time}}
+
+    @classmethod
+    def from_blob(cls, blob: Any, path: str | Path) -> MemberCheckpoint:
+        """The checkpoint a file's content holds; SlackrlError naming the file when its layout is not one."""
+        try:
+            if blob.get("format") != CHECKPOINT_FORMAT:
+                raise SlackrlError(f"checkpoint {path} has an unknown format")
+            progress = blob["progress"]
+            return cls(run_id=int(blob["run_id"]), sweep=str(blob.get("sweep", "")), learner=blob["learner"],
+                       buffer=blob["buffer"], env_steps=int(progress["env_steps"]), episodes=int(progress["episodes"]),
+                       wall_time=float(progress["wall_time"]), env_rng=blob["env_rng"])
+        except (AttributeError, KeyError, TypeError, ValueError) as exc:
+            raise SlackrlError(f"checkpoint {path} has an unknown format (missing or bad {exc})") from None
+
+
+def save_checkpoint(path: Path, checkpoint: MemberCheckpoint) -> None:
     """Write a member checkpoint atomically (temporary file, fsync, rename)."""
-    save_tensors({"format": CHECKPOINT_FORMAT, **blob}, path)
+    save_tensors(checkpoint.to_blob(), path)
 
 
-def load_checkpoint(path: str | Path) -> dict[str, Any]:
+def load_checkpoint(path: str | Path) -> MemberCheckpoint:
     """Read a member checkpoint; SlackrlError naming the file when it is missing, corrupt, or asks for unpickling."""
-    path = Path(path)
-    blob = load_tensors(path, "checkpoint")
-    if not isinstance(blob, dict) or blob.get("format") != CHECKPOINT_FORMAT:
-        raise SlackrlError(f"checkpoint {path} has an unknown format")
-    return blob
+    return MemberCheckpoint.from_blob(load_tensors(Path(path), "checkpoint"), path)

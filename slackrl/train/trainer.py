@@ -13,14 +13,14 @@ import time
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
 
 from slackrl import artifacts
 from slackrl.storage import check_worker_storage
-from slackrl.train.checkpoint import learner_member_state, load_checkpoint, load_learner_member_state, save_checkpoint
+from slackrl.train.checkpoint import (MemberCheckpoint, learner_member_state, load_checkpoint, load_learner_member_state,
+                                      save_checkpoint)
 from slackrl.config import TrainConfig
 from slackrl.experiments import Budget
 from slackrl.train.envs import action_norm, env_action, make_env, task_info
@@ -30,7 +30,8 @@ from slackrl.algo.buffer import ReplayBuffer
 from slackrl.train.policy import policy_blob
 from slackrl.train.tensorfile import tensor_bytes
 from slackrl.errors import SlackrlError
-from slackrl.records import Record, Sink
+from slackrl.records import (CheckpointSaved, EpisodeEnded, RunFailed, RunFinished, RunInterrupted, RunRecord,
+                             RunStarted, Sink)
 from slackrl.train.runtime import keep_freed_memory, subnormals_flushed
 
 STAT_NAMES = ("critic_loss", "actor_loss", "alpha_loss", "delta_loss", "delta")
@@ -143,32 +144,28 @@ class GroupTrainer:
         env = self.envs[j]
         obs, _ = env.reset(seed=member.seed)
         resumed_from = None
-        checkpoint, blob = self._resume_point(member)
-        if checkpoint and blob is None and not Path(checkpoint).is_file():
-            self._emit(j, "failed", {"checkpoint_unreachable": True, "error":
-                                     f"checkpoint {checkpoint} is missing on node {socket.gethostname()} (on a"
-                                     " cluster, --storage must be a folder every node mounts); --retry-failed trains"
-                                     " the run again from scratch"})
+        checkpoint, saved = self._resume_point(member)
+        if checkpoint and saved is None and not Path(checkpoint).is_file():
+            self._end(j, RunFailed(member.run_id, checkpoint_unreachable=True, error=(
+                f"checkpoint {checkpoint} is missing on node {socket.gethostname()} (on a cluster, --storage must be a"
+                " folder every node mounts); --retry-failed trains the run again from scratch")))
             return
         if checkpoint:
-            blob = blob if blob is not None else load_checkpoint(checkpoint)
-            load_learner_member_state(self.learner, j, blob["learner"])
-            self.buffer.load_member_state(j, blob["buffer"])
-            p = blob["progress"]
-            self.progress[j] = Progress(env_steps=p["env_steps"], episodes=p["episodes"], wall_offset=p["wall_time"])
-            env.unwrapped.np_random.bit_generator.state = blob["env_rng"]
+            saved = saved if saved is not None else load_checkpoint(checkpoint)
+            load_learner_member_state(self.learner, j, saved.learner)
+            self.buffer.load_member_state(j, saved.buffer)
+            self.progress[j] = Progress(env_steps=saved.env_steps, episodes=saved.episodes, wall_offset=saved.wall_time)
+            env.unwrapped.np_random.bit_generator.state = saved.env_rng
             obs, _ = env.reset()
-            resumed_from = p["episodes"]
+            resumed_from = saved.episodes
         self.obs[j] = np.asarray(obs, dtype=np.float32).reshape(-1)
-        self.sink.emit(Record("started", member.run_id, {"resumed_from_episode": resumed_from,
-                                                         "checkpoint": checkpoint,
-                                                         "env_steps": self.progress[j].env_steps,
-                                                         "precision": self.learner.precision,
-                                                         "node": socket.gethostname()}))
+        self.sink.emit(RunStarted(member.run_id, resumed_from_episode=resumed_from, checkpoint=checkpoint,
+                                  env_steps=self.progress[j].env_steps, precision=self.learner.precision,
+                                  node=socket.gethostname()))
         if self._done(j):
             self._finish(j)
 
-    def _resume_point(self, member: MemberSpec) -> tuple[str | None, dict | None]:
+    def _resume_point(self, member: MemberSpec) -> tuple[str | None, MemberCheckpoint | None]:
         """The checkpoint to resume from, and its content when already read: the newest one this sweep wrote for the
         member (a group restarted after a lost node), else the one the driver named."""
         if not self.spec.sweep:
@@ -180,11 +177,11 @@ class GroupTrainer:
         newer = sorted((ep, path) for path, ep in episodes.items() if ep is not None and (named is None or ep > named))
         for _, path in reversed(newer):
             try:
-                blob = load_checkpoint(path)
+                saved = load_checkpoint(path)
             except SlackrlError:  # unreadable: not one to resume from
                 continue
-            if blob.get("sweep") == self.spec.sweep:
-                return str(path), blob
+            if saved.sweep == self.spec.sweep:
+                return str(path), saved
         return member.checkpoint, None
 
     def _checkpoint_path(self, run_id: int, episodes: int) -> Path:
@@ -201,7 +198,7 @@ class GroupTrainer:
             while self.active.any():
                 if self.stop is not None and self.stop.is_set():
                     for j in np.flatnonzero(self.active):
-                        self._emit(j, "interrupted", {"error": "interrupted"})
+                        self._end(j, RunInterrupted(self.spec.members[j].run_id))
                     self.active[:] = False
                     break
                 self._step()
@@ -275,19 +272,18 @@ class GroupTrainer:
         p, run_id = self.progress[j], self.spec.members[j].run_id
         n = int(self.stat_counts[j])
         means = (self.stat_sums[j] / n).tolist() if n else [float("nan")] * len(STAT_NAMES)
-        stats = dict(zip(STAT_NAMES, means))
-        record = {
-            "episode": p.episodes,
-            "env_step": p.env_steps,
-            "episode_return": p.ep_return,
-            "length": p.ep_length,
-            "log_pi": float(np.mean(p.ep_log_pi)) if p.ep_log_pi else float("nan"),
-            "action_norm": p.ep_norm_sum / max(p.ep_length, 1),
-            "alpha": float(self.learner.alpha()[j]),
-            "wall_time": self._wall(j),
-            **stats,
-        }
-        self.sink.emit(Record("episode", run_id, record))
+        self.sink.emit(EpisodeEnded(
+            run_id,
+            episode=p.episodes,
+            env_step=p.env_steps,
+            episode_return=p.ep_return,
+            length=p.ep_length,
+            log_pi=float(np.mean(p.ep_log_pi)) if p.ep_log_pi else float("nan"),
+            action_norm=p.ep_norm_sum / max(p.ep_length, 1),
+            alpha=float(self.learner.alpha()[j]),
+            wall_time=self._wall(j),
+            **dict(zip(STAT_NAMES, means)),
+        ))
         p.episodes += 1
         p.ep_return, p.ep_length, p.ep_log_pi, p.ep_norm_sum = 0.0, 0, [], 0.0
         self.stat_sums[j] = 0.0
@@ -321,15 +317,17 @@ class GroupTrainer:
         member = self.spec.members[j]
         p = self.progress[j]
         path = self._checkpoint_path(member.run_id, p.episodes)
-        save_checkpoint(path, {
-            "run_id": member.run_id,
-            "sweep": self.spec.sweep,
-            "learner": learner_member_state(self.learner, j),
-            "buffer": self.buffer.member_state(j),
-            "progress": {"env_steps": p.env_steps, "episodes": p.episodes, "wall_time": self._wall(j)},
-            "env_rng": self.envs[j].unwrapped.np_random.bit_generator.state,
-        })
-        self.sink.emit(Record("checkpoint", member.run_id, {"path": str(path), "episode": p.episodes}))
+        save_checkpoint(path, MemberCheckpoint(
+            run_id=member.run_id,
+            sweep=self.spec.sweep,
+            learner=learner_member_state(self.learner, j),
+            buffer=self.buffer.member_state(j),
+            env_steps=p.env_steps,
+            episodes=p.episodes,
+            wall_time=self._wall(j),
+            env_rng=self.envs[j].unwrapped.np_random.bit_generator.state,
+        ))
+        self.sink.emit(CheckpointSaved(member.run_id, path=str(path), episode=p.episodes))
 
     def _finish(self, j: int) -> None:
         if self._check_finite(j):
@@ -337,15 +335,16 @@ class GroupTrainer:
         policy = tensor_bytes(policy_blob(self.learner.member_actor_state(j), self.cfg, self.spec.task,
                                           self.info.obs_dim, self.info.act_dim, self.info.action_low,
                                           self.info.action_high, self.info.discrete))
-        self._emit(j, "finished", {"policy": policy, "episodes": self.progress[j].episodes,
-                                   "env_steps": self.progress[j].env_steps})
+        self._end(j, RunFinished(self.spec.members[j].run_id, policy=policy, episodes=self.progress[j].episodes,
+                                 env_steps=self.progress[j].env_steps))
 
     def _fail(self, j: int, message: str) -> None:
-        self._emit(j, "failed", {"error": message})
+        self._end(j, RunFailed(self.spec.members[j].run_id, error=message))
 
-    def _emit(self, j: int, kind: str, payload: dict[str, Any]) -> None:
+    def _end(self, j: int, record: RunRecord) -> None:
+        """Member j stops with ``record``."""
         self.active[j] = False
-        self.sink.emit(Record(kind, self.spec.members[j].run_id, payload))
+        self.sink.emit(record)
 
 
 def train_group(spec: GroupSpec, sink: Sink, device: str = "cpu", stop: threading.Event | None = None) -> None:
@@ -360,4 +359,4 @@ def train_group(spec: GroupSpec, sink: Sink, device: str = "cpu", stop: threadin
         detail = traceback.format_exc(limit=3)
         for j, member in enumerate(spec.members):
             if trainer is None or trainer.active[j]:
-                sink.emit(Record("failed", member.run_id, {"error": message, "traceback": detail}))
+                sink.emit(RunFailed(member.run_id, error=message, traceback=detail))

@@ -10,9 +10,9 @@ import threading
 from typing import Callable, Protocol, Sequence
 
 from slackrl.errors import ConfigError
-from slackrl.records import Record, Sink
+from slackrl.records import RunRecord, Sink
 
-OnRecords = Callable[[list[Record]], None]
+OnRecords = Callable[[list[RunRecord]], None]
 
 
 class Job(Protocol):

@@ -13,7 +13,7 @@ from concurrent.futures.process import BrokenProcessPool
 from typing import Sequence
 
 from slackrl.sweep.executors import Job, OnRecords
-from slackrl.records import Record
+from slackrl.records import Record, RunFailed, RunRecord, from_wire, to_wire
 from slackrl.train.runtime import prepare_worker_process
 
 _QUEUE = None
@@ -21,13 +21,13 @@ _STOP = None
 
 
 class QueueSink:
-    """A worker's sink: puts records on the driver's queue."""
+    """A worker's sink: puts records on the driver's queue, in their wire form."""
 
     def __init__(self, q) -> None:
         self.q = q
 
-    def emit(self, record: Record) -> None:
-        self.q.put(record)
+    def emit(self, record: RunRecord) -> None:
+        self.q.put(to_wire(record))
 
 
 def _exit_with_driver(driver_pid: int) -> None:
@@ -58,7 +58,7 @@ def _run_job(job: Job, device: str) -> None:
 
 def drain(q, on_records: OnRecords, timeout: float = 0.2, limit: int = 1000) -> int:
     """Move queued records to ``on_records`` in one batch; returns how many."""
-    batch: list[Record] = []
+    batch: list[Record] = []  # wire forms
     try:
         batch.append(q.get(timeout=timeout))
         while len(batch) < limit:
@@ -66,7 +66,7 @@ def drain(q, on_records: OnRecords, timeout: float = 0.2, limit: int = 1000) -> 
     except queue.Empty:
         pass
     if batch:
-        on_records(batch)
+        on_records([from_wire(w) for w in batch])
     return len(batch)
 
 
@@ -109,4 +109,4 @@ class LocalPoolExecutor:
             return
         reason = "worker process died" if isinstance(exc, BrokenProcessPool) else f"{type(exc).__name__}: {exc}"
         # the writer never marks a finished run failed, so this only touches the job's unfinished runs
-        on_records([Record("failed", run_id, {"error": reason, "job_crash": True}) for run_id in job.run_ids])
+        on_records([RunFailed(run_id, error=reason, job_crash=True) for run_id in job.run_ids])

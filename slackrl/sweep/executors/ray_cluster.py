@@ -7,13 +7,14 @@ Ray restarts elsewhere after its node died resumes from the newest checkpoint it
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import socket
 from typing import Sequence
 
 from slackrl.errors import SlackrlError
 from slackrl.sweep.executors import Job, OnRecords
-from slackrl.records import Record
+from slackrl.records import RunFailed, RunRecord, RunStarted, from_wire, to_wire
 
 RAY_HINT = "the ray backend needs Ray: pip install 'slackrl[ray]'"
 TOKEN_HINT = ("copy the head's token (`ray get-auth-token` there) to ~/.ray/auth_token on this machine, or set"
@@ -24,15 +25,15 @@ _HOST_PORT = re.compile(r"^\[?(?P<host>[^\[\]/]+?)\]?:(?P<port>\d+)$")
 
 
 class _RayQueueSink:
-    """A task's sink: puts records on the driver's queue, naming the node in ``started`` records."""
+    """A task's sink: puts records on the driver's queue in their wire form, naming the node in RunStarted."""
 
     def __init__(self, q, node: str) -> None:
         self.q, self.node = q, node
 
-    def emit(self, record: Record) -> None:
-        if record.kind == "started":
-            record = Record(record.kind, record.run_id, {**record.payload, "node": self.node})
-        self.q.put(record)
+    def emit(self, record: RunRecord) -> None:
+        if isinstance(record, RunStarted):
+            record = dataclasses.replace(record, node=self.node)
+        self.q.put(to_wire(record))
 
 
 def _run_on_ray(job: Job, q, device: str, threads: int) -> None:
@@ -141,7 +142,7 @@ class RayExecutor:
                 batch += q.get_nowait_batch(q.qsize()) if q.qsize() else []
             except Empty:
                 return 0
-            on_records(batch)
+            on_records([from_wire(w) for w in batch])
             return len(batch)
 
         pending = list(refs)
@@ -154,7 +155,7 @@ class RayExecutor:
                         ray.get(ref)
                     except Exception as exc:  # a task that failed after its retries
                         reason = " ".join(str(exc).split())[:500]
-                        on_records([Record("failed", r, {"error": f"ray task failed: {reason}", "job_crash": True})
+                        on_records([RunFailed(r, error=f"ray task failed: {reason}", job_crash=True)
                                     for r in refs[ref].run_ids])
             while drain(0.1):
                 pass
