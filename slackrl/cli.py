@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import enum
 import shutil
-import sqlite3
 import sys
 from importlib import resources
 from pathlib import Path
@@ -141,11 +140,13 @@ def main(
 
 def guarded(fn: Callable[[], int | None]) -> None:
     """Run a command body, turning every error into a one-line message and its exit status (2 usage, 1 runtime)."""
+    from slackrl.store.source import DatabaseError  # every command body opens the store
+
     try:
         code = fn()
     except SlackrlError as exc:
         fail(str(exc), exc.exit_code)
-    except sqlite3.Error as exc:  # anything the store did not anticipate: still one line, still non-zero
+    except DatabaseError as exc:  # anything the store did not anticipate: still one line, still non-zero
         fail(f"database error: {exc}", RUNTIME_FAILURE)
     except OSError as exc:
         fail(f"{exc.strerror or exc}{': ' + str(exc.filename) if exc.filename else ''}", RUNTIME_FAILURE)

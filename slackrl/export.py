@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import re
-import sqlite3
 from pathlib import Path
 
 import pandas as pd
@@ -17,6 +16,7 @@ import pandas as pd
 from slackrl.errors import ConfigError, SlackrlError
 from slackrl.store import results
 from slackrl.store.selection import Selection, choose
+from slackrl.store.source import Database
 
 FORMATS = ("csv", "parquet", "tensorboard")
 TABLES = ("runs", "episodes", "tests")
@@ -30,7 +30,7 @@ def default_export_dir(db: str | Path, experiment: str) -> Path:
     return Path(db).parent / f"{Path(db).stem}-{safe}" / "export"
 
 
-def export_tables(db: str | Path | sqlite3.Connection, experiment: str,
+def export_tables(db: Database, experiment: str,
                   selection: Selection | None = None) -> dict[str, pd.DataFrame]:
     """{'runs', 'episodes', 'tests'}: the read API's frames of the chosen runs (config as JSON text)."""
     all_runs = results.runs(db, experiment)
@@ -43,7 +43,7 @@ def export_tables(db: str | Path | sqlite3.Connection, experiment: str,
     return out
 
 
-def export(db: str | Path | sqlite3.Connection, experiment: str, fmt: str, out_dir: str | Path,
+def export(db: Database, experiment: str, fmt: str, out_dir: str | Path,
            selection: Selection | None = None) -> list[Path]:
     """Write the experiment's tables (or event folders) into ``out_dir``; return what was written."""
     if fmt not in FORMATS:

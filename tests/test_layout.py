@@ -93,3 +93,9 @@ def test_a_cycle_is_reported(tmp_path):
     (tmp_path / "slackrl" / "b.py").write_text("import slackrl.a\n")
     (tmp_path / "slackrl" / "c.py").write_text("def f():\n    import slackrl.a\n")
     assert find_cycle(import_graph(tmp_path / "slackrl", top_level_only=True)) == ["slackrl.a", "slackrl.b", "slackrl.a"]
+
+
+def test_only_the_store_imports_sqlite3():
+    """One door to the database: every other layer goes through store's writer and read API."""
+    graph = import_graph(PACKAGE)
+    assert sorted(m for m, names in graph.items() if "sqlite3" in names and not m.startswith("slackrl.store")) == []

@@ -26,7 +26,8 @@ from typer.testing import CliRunner
 from slackrl.cli import app
 from slackrl.experiments import Budget, Experiment
 from slackrl.records import CheckpointSaved, EpisodeEnded, Record, RunFinished, RunRecord, RunStarted
-from slackrl.sweep.scheduler import SweepOptions, SweepSummary, claim_runs, owner_alive, plan_groups, run_experiment
+from slackrl.store.heartbeat import owner_alive
+from slackrl.sweep.scheduler import SweepOptions, plan_groups, run_experiment
 from slackrl.store import StoreWriter, connect
 from slackrl.train.trainer import train_group
 from tests.dbcheck import check_db, integrity, read_episodes, read_runs
@@ -309,7 +310,7 @@ def test_records_lost_in_flight_resume_from_the_recorded_checkpoint(tmp_path, on
     writer = StoreWriter(conn)
     rows = writer.register(experiment, experiment.runs())
     dead_owner = f"{socket.gethostname()}:{dead_pid()}"
-    claimed = claim_runs(conn, rows, dead_owner, False, SweepSummary("inflight"))
+    claimed = writer.claim(rows, dead_owner).runs
     (group,) = plan_groups(claimed, 1, str(tmp_path))
     stop = threading.Event()
     emitted: list[RunRecord] = []
@@ -425,11 +426,12 @@ def test_two_drivers_on_one_database_never_share_a_run(tmp_path, trainers):
     assert sorted(len(rows) for rows in episodes.values()) == [2, 2]
 
 
-def test_claim_runs_respects_live_owners(tmp_path):
+def test_a_claim_respects_live_owners(tmp_path):
     experiment = Experiment("claim", ("Pendulum-v1",), ("sac",), tuple(range(7)), Budget("steps", 100), overrides=TINY)
     db = tmp_path / "claim.db"
     conn = connect(db)
-    rows = StoreWriter(conn).register(experiment, experiment.runs())
+    writer = StoreWriter(conn)
+    rows = writer.register(experiment, experiment.runs())
     ids = [r.run_id for r in rows]
     host = socket.gethostname()
     old = (dt.datetime.now(dt.timezone.utc) - dt.timedelta(hours=2)).isoformat(timespec="seconds")
@@ -456,8 +458,8 @@ def test_claim_runs_respects_live_owners(tmp_path):
     assert owner_alive("elsewhere.invalid:1", None) is False
 
     me = f"{host}:{os.getpid()}"
-    summary = SweepSummary("claim")
-    claimed = {r.run_id: r for r in claim_runs(conn, rows, me, False, summary)}
+    summary = writer.claim(rows, me)
+    claimed = {r.run_id: r for r in summary.runs}
     assert sorted(claimed) == [ids[0], ids[2], ids[6]]
     assert claimed[ids[2]].checkpoint_path == str(live_ckpt) and claimed[ids[2]].checkpoint_episode == 3
     assert (summary.skipped_finished, summary.skipped_failed, summary.busy_elsewhere) == (1, 1, 2)
@@ -466,12 +468,11 @@ def test_claim_runs_respects_live_owners(tmp_path):
     assert stored[ids[5]]["owner"] == "elsewhere.invalid:123"  # a live owner's run is left alone
 
     # a second driver now finds everything it could train owned by a live process
-    again = SweepSummary("claim")
-    assert claim_runs(conn, rows, f"{host}:{os.getpid()}x", False, again) == []
+    again = writer.claim(rows, f"{host}:{os.getpid()}x")
+    assert again.runs == []
     assert again.busy_elsewhere == 5 and again.skipped_finished == 1 and again.skipped_failed == 1
     # --retry-failed takes the failed run; its vanished checkpoint is forgotten so it trains from scratch
-    retry = SweepSummary("claim")
-    (retried,) = claim_runs(conn, rows, me, True, retry)
+    (retried,) = writer.claim(rows, me, retry_failed=True).runs
     assert retried.run_id == ids[4] and retried.checkpoint_path is None
     assert read_runs(db)[ids[4]]["checkpoint_path"] is None
     conn.close()

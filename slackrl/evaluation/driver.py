@@ -5,7 +5,6 @@ condition (the Fixed impedance of the variable-impedance task)."""
 from __future__ import annotations
 
 import hashlib
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -248,14 +247,14 @@ def import_sb3(db: str, model: str | Path, task: str, seed: int, experiment: str
                           f" {task} has {info.obs_dim} and {info.act_dim}")
     conn = connect(db)
     try:
-        names = [r[0] for r in conn.execute("SELECT name FROM experiments ORDER BY name")]
+        known = results.experiments(conn).set_index("name")["config"]
+        names = list(known.index)
         if experiment is None:
             if len(names) != 1:
                 raise ConfigError(f"--import-sb3: name the experiment to add the baseline to with --experiment"
                                   f" ({'known: ' + ', '.join(names) if names else 'the database has none yet'})")
             experiment = names[0]
-        row = conn.execute("SELECT config FROM experiments WHERE name = ?", (experiment,)).fetchone()
-        stored = json.loads(row[0]) if row else {}
+        stored = known.get(experiment, {})
         settings = (stored.get("per_task") or {}).get(task) or {}
         p = settings.get("perturb_p")
         amplitude = settings.get("perturb_amplitude")

@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import re
 from html import escape
-import sqlite3
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
@@ -24,6 +23,7 @@ from slackrl.report.data import ReportData, load
 from slackrl.store.selection import Definition, Selection
 from slackrl.report.stats import DEFAULT_REPS
 from slackrl.report.style import method_label
+from slackrl.store.source import Database, is_connection
 
 __all__ = ["FORMATS", "ReportResult", "build_report", "default_out_dir", "default_x", "parse_formats", "load",
            "ReportData", "Definition", "Selection"]
@@ -66,11 +66,11 @@ def default_x(config: dict) -> str:
     return "steps" if (config.get("budget") or {}).get("unit") == "steps" else "episodes"
 
 
-def default_out_dir(db: str | Path | sqlite3.Connection, experiment: str) -> Path:
+def default_out_dir(db: Database, experiment: str) -> Path:
     """``<folder of the database>/<database name>-<experiment>/report`` (results/slackrl-demo/report for the
     default database): results/a.db and results/b.db never write into one folder, as with policy files."""
     safe = re.sub(r"[^\w.+-]", "_", experiment) or "experiment"
-    if isinstance(db, sqlite3.Connection) or str(db) == ":memory:":
+    if is_connection(db) or str(db) == ":memory:":
         return Path("results") / safe / "report"
     return Path(db).parent / f"{Path(db).stem}-{safe}" / "report"
 
@@ -118,7 +118,7 @@ FIGURE_CAPTIONS = {
 }
 
 
-def build_report(db: str | Path | sqlite3.Connection, experiment: str | None = None,
+def build_report(db: Database, experiment: str | None = None,
                  out_dir: str | Path | None = None, x: str | None = None, formats: Sequence[str] = ("png",),
                  smooth: int = 1, kind: str = "box", reps: int = DEFAULT_REPS, seed: int = 0,
                  selection: Selection | None = None,

@@ -4,9 +4,7 @@ whatever is missing. Everything here is read-only and tolerant of partial data."
 from __future__ import annotations
 
 import math
-import sqlite3
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -17,6 +15,7 @@ from slackrl.store.selection import Selection, choose
 from slackrl.store import results
 from slackrl.config import METHODS, TASK_ALIASES, TRAIN_FIELDS, default_target_entropy
 from slackrl.errors import ConfigError, SlackrlError, did_you_mean
+from slackrl.store.source import Database
 
 SIMULATORS = ("MuJoCo", "PyBullet", "MinAtar", "Other")
 """Row order of the per-task figures (the paper: MuJoCo on top, PyBullet below)."""
@@ -113,7 +112,7 @@ def with_variant_in_method(frame: pd.DataFrame) -> pd.DataFrame:
     return frame
 
 
-def resolve_experiment(db: str | Path | sqlite3.Connection, experiment: str | None) -> str:
+def resolve_experiment(db: Database, experiment: str | None) -> str:
     """The experiment to report: the named one, or the only one in the database."""
     names = list(results.experiments(db)["name"])
     if not names:
@@ -137,7 +136,7 @@ def _one_line(text: Any, limit: int = 120) -> str:
     return line if len(line) <= limit else line[: limit - 1] + "…"
 
 
-def load(db: str | Path | sqlite3.Connection, experiment: str | None,
+def load(db: Database, experiment: str | None,
          selection: Selection | None = None) -> ReportData:
     """Read one experiment's chosen runs (see :mod:`slackrl.report.selection`; by default its config most
     recently trained); SlackrlError when it is unknown or has no results."""

@@ -13,7 +13,6 @@ import datetime as dt
 import math
 import os
 import shutil
-import sqlite3
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,6 +29,8 @@ from slackrl.report import build_report, statistic_frames
 from slackrl.report import data as rdata
 from slackrl.report import stats, tables
 from slackrl.report.style import method_label
+from slackrl.store import results
+from slackrl.store.source import Database
 
 ALPHA = 0.05
 """Significance level of every per-task test below (two-sided)."""
@@ -263,7 +264,7 @@ def _seconds(start: str, end: str) -> float:
     return (dt.datetime.fromisoformat(end) - dt.datetime.fromisoformat(start)).total_seconds()
 
 
-def measure_throughput(db: str | Path | sqlite3.Connection, data: rdata.ReportData, cores: int) -> Throughput | None:
+def measure_throughput(db: Database, data: rdata.ReportData, cores: int) -> Throughput | None:
     """Member env steps trained per second of wall clock, from the finished runs' start and finish times."""
     finished = data.runs[data.runs["status"] == "finished"]
     if finished.empty or data.episodes.empty:
@@ -271,15 +272,9 @@ def measure_throughput(db: str | Path | sqlite3.Connection, data: rdata.ReportDa
     steps = int(data.episodes[data.episodes["run_id"].isin(finished["run_id"])].groupby("run_id")["env_step"].max().sum())
     seconds = _seconds(finished["started_at"].dropna().min(), finished["finished_at"].dropna().max())
     test_seconds = None
-    conn = db if isinstance(db, sqlite3.Connection) else sqlite3.connect(f"file:{db}?mode=ro", uri=True)
-    try:
-        ids = ",".join(str(int(r)) for r in finished["run_id"])
-        span = conn.execute(f"SELECT MIN(created_at), MAX(created_at) FROM test_sets WHERE run_id IN ({ids})").fetchone()
-    finally:
-        if conn is not db:
-            conn.close()
-    if span and span[0] and span[1]:
-        test_seconds = _seconds(span[0], span[1])
+    first, last = results.test_set_span(db, finished["run_id"])
+    if first and last:
+        test_seconds = _seconds(first, last)
     return Throughput(steps, seconds, cores, test_seconds)
 
 

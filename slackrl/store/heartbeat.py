@@ -1,11 +1,14 @@
 """The owner heartbeat: a driver marks the runs it trains as alive on a timer, however long an episode takes.
 
 Another driver (on another host, where the owner's pid cannot be checked) takes a running run over only once its
-heartbeat is stale (``slackrl.sweep.scheduler.STALE_HEARTBEAT``); a slow episode must not look like a dead driver.
+heartbeat is stale (:data:`STALE_HEARTBEAT`); a slow episode must not look like a dead driver.
 """
 
 from __future__ import annotations
 
+import datetime as dt
+import os
+import socket
 import sqlite3
 import threading
 from pathlib import Path
@@ -14,6 +17,26 @@ from slackrl.store.db import atomic, connect, now
 
 HEARTBEAT_EVERY = 60.0
 """Seconds between two refreshes (a fifteenth of the time after which a heartbeat counts as stale)."""
+STALE_HEARTBEAT = dt.timedelta(minutes=15)
+"""A heartbeat older than this marks its driver gone (when its pid cannot be checked)."""
+
+
+def owner_alive(owner: str | None, heartbeat_at: str | None) -> bool:
+    """Whether the driver that claimed a run still exists (same host: its pid; elsewhere: a fresh heartbeat)."""
+    if not owner:
+        return False
+    host, _, pid = owner.rpartition(":")
+    if host == socket.gethostname() and pid.isdigit():
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            return False
+        except PermissionError:
+            return True
+        return True
+    if heartbeat_at is None:
+        return False
+    return dt.datetime.now(dt.timezone.utc) - dt.datetime.fromisoformat(heartbeat_at) < STALE_HEARTBEAT
 
 
 def beat(conn, owner: str) -> int:

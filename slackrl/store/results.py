@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import sqlite3
 from pathlib import Path
+from typing import Iterable
 
 import pandas as pd
 
@@ -150,6 +151,17 @@ def traces(db: str | Path | sqlite3.Connection, experiment: str | None = None, l
         f" JOIN runs r ON r.run_id = s.run_id{where} ORDER BY x.test_set_id, x.episode, x.name, x.step",
         params,
     ).astype({"value": float})
+
+
+def test_set_span(db: str | Path | sqlite3.Connection, run_ids: Iterable[int]) -> tuple[str | None, str | None]:
+    """When the first and the last test set of these runs were stored (ISO 8601; None, None when they have none)."""
+    ids = [int(r) for r in run_ids]
+    if not ids:
+        return None, None
+    frame = _query(db, f"SELECT MIN(created_at) AS first, MAX(created_at) AS last FROM test_sets WHERE run_id IN"
+                       f" ({', '.join('?' * len(ids))})", tuple(ids))
+    first, last = frame.iloc[0]
+    return (first if isinstance(first, str) else None), (last if isinstance(last, str) else None)
 
 
 def experiments(db: str | Path | sqlite3.Connection) -> pd.DataFrame:

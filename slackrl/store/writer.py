@@ -25,6 +25,7 @@ from slackrl.experiments import Experiment, RunSpec, config_hash
 from slackrl.records import (RECORD_TYPES, CheckpointSaved, EpisodeEnded, RunFailed, RunFinished, RunInterrupted,
                              RunRecord, RunStarted, TaskFacts, TestFailed, TestSetDone)
 from slackrl.store.db import atomic, now
+from slackrl.store.heartbeat import owner_alive
 
 EPISODE_COLUMNS = (
     "episode", "env_step", "episode_return", "length", "log_pi", "action_norm", "alpha", "delta",
@@ -61,6 +62,19 @@ class RunRow:
     status: str
     checkpoint_path: str | None
     checkpoint_episode: int | None
+
+
+@dataclass(frozen=True)
+class Claim:
+    """What :meth:`StoreWriter.claim` took, and why it left the other runs."""
+
+    runs: list[RunRow]
+    """The runs now owned by the claiming driver (status 'running')."""
+    skipped_finished: int = 0
+    skipped_failed: int = 0
+    """Failed runs, left without ``retry_failed``."""
+    busy_elsewhere: int = 0
+    """Runs a live driver is training."""
 
 
 def _finite_or_none(value: float | int | None) -> float | int | None:
@@ -217,6 +231,36 @@ class StoreWriter:
             if row:
                 return int(row[0])
         return None
+
+    def claim(self, rows: Sequence[RunRow], owner: str, retry_failed: bool = False) -> Claim:
+        """Atomically take for ``owner`` every run of ``rows`` that needs training and nobody live is training: not
+        finished, not failed (unless ``retry_failed``), not running under a live owner (:func:`owner_alive`)."""
+        claimed, finished, failed, busy = [], 0, 0, 0
+        with atomic(self.conn):
+            for row in rows:
+                status, run_owner, heartbeat, ckpt, ckpt_ep = self.conn.execute(
+                    "SELECT status, owner, heartbeat_at, checkpoint_path, checkpoint_episode FROM runs WHERE run_id = ?",
+                    (row.run_id,),
+                ).fetchone()
+                if status == "finished":
+                    finished += 1
+                    continue
+                if status == "failed" and not retry_failed:
+                    failed += 1
+                    continue
+                if status == "running" and owner_alive(run_owner, heartbeat):
+                    busy += 1
+                    continue
+                if ckpt and not Path(ckpt).exists() and status == "failed":
+                    ckpt = None  # --retry-failed of a run whose checkpoint is gone: train from scratch
+                    self.conn.execute("UPDATE runs SET checkpoint_path = NULL, checkpoint_episode = NULL"
+                                      " WHERE run_id = ?", (row.run_id,))
+                self.conn.execute(
+                    "UPDATE runs SET status = 'running', owner = ?, heartbeat_at = ?, error = NULL WHERE run_id = ?",
+                    (owner, now(), row.run_id),
+                )
+                claimed.append(RunRow(row.run_id, row.spec, "running", ckpt, ckpt_ep))
+        return Claim(claimed, finished, failed, busy)
 
     def release(self, run_ids: Iterable[int], status: str = "interrupted", error: str | None = None) -> None:
         """Return still-running runs to a resumable state (Ctrl-C, a dead worker)."""

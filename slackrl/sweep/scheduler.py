@@ -9,10 +9,7 @@ from __future__ import annotations
 
 import math
 import os
-import socket
-import sqlite3
 import uuid
-import datetime as dt
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,8 +25,7 @@ from slackrl.errors import ConfigError, did_you_mean
 from slackrl.storage import check_storage_folder, place_marker
 from slackrl.sweep.executors import connect_backend, make_executor
 from slackrl.records import RunFailed, RunFinished, RunRecord, TaskFacts
-from slackrl.store import StoreWriter, atomic, connect
-from slackrl.store.db import now
+from slackrl.store import StoreWriter, connect
 from slackrl.store.filesystem import check_local_database
 from slackrl.store.heartbeat import Heartbeat
 from slackrl.store.writer import RunRow, owner_id
@@ -37,7 +33,6 @@ from slackrl.algo.temperature import check_delta_bar
 from slackrl.train.trainer import GroupSpec, MemberSpec
 
 DEVICES = ("cpu", "cuda", "auto")
-STALE_HEARTBEAT = dt.timedelta(minutes=15)
 
 
 def resolve_device(device: str) -> str:
@@ -141,24 +136,6 @@ def plan_groups(rows: Sequence[RunRow], group_size: int, storage: str, file_pref
     return groups
 
 
-def owner_alive(owner: str | None, heartbeat_at: str | None) -> bool:
-    """Whether the driver that claimed a run still exists (same host: its pid; elsewhere: a fresh heartbeat)."""
-    if not owner:
-        return False
-    host, _, pid = owner.rpartition(":")
-    if host == socket.gethostname() and pid.isdigit():
-        try:
-            os.kill(int(pid), 0)
-        except ProcessLookupError:
-            return False
-        except PermissionError:
-            return True
-        return True
-    if heartbeat_at is None:
-        return False
-    return dt.datetime.now(dt.timezone.utc) - dt.datetime.fromisoformat(heartbeat_at) < STALE_HEARTBEAT
-
-
 @dataclass
 class SweepOptions:
     """How to run a sweep (none of this changes a run's identity)."""
@@ -191,36 +168,6 @@ class SweepSummary:
     interrupted: bool = False
 
 
-def claim_runs(conn: sqlite3.Connection, rows: Sequence[RunRow], owner: str, retry_failed: bool,
-               summary: SweepSummary) -> list[RunRow]:
-    """Atomically take every run that needs training and nobody live is training."""
-    claimed = []
-    with atomic(conn):
-        for row in rows:
-            status, run_owner, heartbeat, ckpt, ckpt_ep = conn.execute(
-                "SELECT status, owner, heartbeat_at, checkpoint_path, checkpoint_episode FROM runs WHERE run_id = ?",
-                (row.run_id,),
-            ).fetchone()
-            if status == "finished":
-                summary.skipped_finished += 1
-                continue
-            if status == "failed" and not retry_failed:
-                summary.skipped_failed += 1
-                continue
-            if status == "running" and owner_alive(run_owner, heartbeat):
-                summary.busy_elsewhere += 1
-                continue
-            if ckpt and not Path(ckpt).exists() and status == "failed":
-                ckpt = None  # --retry-failed of a run whose checkpoint is gone: train from scratch
-                conn.execute("UPDATE runs SET checkpoint_path = NULL, checkpoint_episode = NULL WHERE run_id = ?", (row.run_id,))
-            conn.execute(
-                "UPDATE runs SET status = 'running', owner = ?, heartbeat_at = ?, error = NULL WHERE run_id = ?",
-                (owner, now(), row.run_id),
-            )
-            claimed.append(RunRow(row.run_id, row.spec, "running", ckpt, ckpt_ep))
-    return claimed
-
-
 def run_experiment(
     experiment: Experiment,
     db_path: str,
@@ -244,8 +191,11 @@ def run_experiment(
     try:
         rows = writer.register(experiment, experiment.runs(), task_facts)
         summary.total = len(rows)
-        claimed = claim_runs(conn, rows, owner_id(), options.retry_failed, summary)
+        claim = writer.claim(rows, owner_id(), options.retry_failed)
+        claimed = claim.runs
         summary.trained = [r.run_id for r in claimed]
+        summary.skipped_finished, summary.skipped_failed = claim.skipped_finished, claim.skipped_failed
+        summary.busy_elsewhere = claim.busy_elsewhere
         if on_plan:
             on_plan(claimed)
         group_size = options.group_size or default_group_size(device)
