@@ -160,8 +160,8 @@ def slackrl_sweep(args: argparse.Namespace, preset: str, precision: str, members
     import torch
 
     from slackrl.experiments import Budget, Experiment
-    from slackrl.sweep.scheduler import (SweepOptions, default_group_size, default_workers, plan_groups,
-                                         resolve_device, run_experiment)
+    from slackrl.sweep.scheduler import SweepOptions, default_group_size, plan_groups, run_experiment
+    from slackrl.train.devices import default_workers, resolve_device
 
     device = resolve_device(device)
     overrides, config = slackrl_config(args, preset, precision, extra)

@@ -176,11 +176,19 @@ def file_prefix_for(db: str) -> str:
 def definition_of(config: Path, name: str):
     """``name`` as experiments.toml defines it now (a ``Definition``), or None when the file does not define it."""
     from slackrl.experiments import find_experiment
-    from slackrl.store.selection import Definition
 
     experiment = find_experiment(config_path(config), name)
     if experiment is None:
         return None
+    return definition(experiment)
+
+
+def definition(experiment):
+    """What the store compares with an experiment's stored configs (its tasks' revisions looked up)."""
+    from slackrl.store.selection import Definition
+    from slackrl.train.envs import task_revision
+
+    experiment = experiment.with_task_revisions(task_revision)
     return Definition(experiment.resolved(), experiment.config_hash, experiment.run_keys())
 
 
@@ -292,11 +300,10 @@ def experiments_(
     """The experiments of experiments.toml and of the database: configs, runs shown and superseded, status counts."""
     from slackrl.experiments import load_experiments
     from slackrl.status import experiments_table
-    from slackrl.store.selection import Definition
 
     def body() -> None:
         defined = load_experiments(config_path(config))
-        definitions = {n: Definition(e.resolved(), e.config_hash, e.run_keys()) for n, e in defined.items()}
+        definitions = {n: definition(e) for n, e in defined.items()}
         descriptions = {n: e.description for n, e in defined.items()}
         console.print(experiments_table(db, definitions, descriptions, str(config_path(config))))
 
@@ -442,12 +449,11 @@ def prune(
     from slackrl.experiments import load_experiments
     from slackrl.store import connect, open_existing
     from slackrl.store.prune import execute, plan_prune
-    from slackrl.store.selection import Definition
 
     def body() -> None:
         open_existing(db).close()  # a missing database is an error, not a new empty one
         defined = load_experiments(config_path(config))
-        definitions = {n: Definition(e.resolved(), e.config_hash, e.run_keys()) for n, e in defined.items()}
+        definitions = {n: definition(e) for n, e in defined.items()}
 
         def make(conn):
             return plan_prune(conn, definitions, results_dir_for(db), file_prefix_for(db), experiment,

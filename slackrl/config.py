@@ -298,3 +298,17 @@ def parse_set_option(option: str) -> tuple[str, Any]:
     if key not in TRAIN_FIELDS:
         raise ConfigError(f"--set: unknown key '{key}'{did_you_mean(key, TRAIN_FIELDS)}")
     return key, coerce_field(key, value, "--set ")
+
+
+@dataclass(frozen=True)
+class Budget:
+    """How long each member trains: ``amount`` env steps or episodes."""
+
+    unit: Literal["steps", "episodes"]
+    amount: int
+
+    def __post_init__(self) -> None:
+        if self.unit not in ("steps", "episodes"):
+            raise ConfigError(f"budget unit {self.unit!r}: expected 'steps' or 'episodes'")
+        if isinstance(self.amount, bool) or not isinstance(self.amount, int) or self.amount <= 0:
+            raise ConfigError(f"{self.unit} = {self.amount!r} is out of range: expected a positive integer")

@@ -12,26 +12,12 @@ import json
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Literal, Mapping, NamedTuple, Sequence
+from typing import Any, Callable, Iterable, Mapping, NamedTuple, Sequence
 
-from slackrl.config import (METHODS, SQUASHES, TrainConfig, build_config, check_choice, default_perturb_p,
+from slackrl.config import (METHODS, Budget, SQUASHES, TrainConfig, build_config, check_choice, default_perturb_p,
                             parse_set_option, resolve_task_name)
 from slackrl.conditions import BASELINE_METHOD
 from slackrl.errors import ConfigError, did_you_mean
-
-
-@dataclass(frozen=True)
-class Budget:
-    """How long each member trains: ``amount`` env steps or episodes."""
-
-    unit: Literal["steps", "episodes"]
-    amount: int
-
-    def __post_init__(self) -> None:
-        if self.unit not in ("steps", "episodes"):
-            raise ConfigError(f"budget unit {self.unit!r}: expected 'steps' or 'episodes'")
-        if isinstance(self.amount, bool) or not isinstance(self.amount, int) or self.amount <= 0:
-            raise ConfigError(f"{self.unit} = {self.amount!r} is out of range: expected a positive integer")
 
 
 class Release(NamedTuple):
@@ -198,6 +184,13 @@ class Experiment:
     """Named config variants (e.g. an ablation): every run is repeated once per variant with its overrides."""
     perturb_squash: str | None = None
     """The perturbed tests' noise map, 'tanh' or 'squareplus'; None: each run's own squash."""
+    task_revisions: Mapping[str, int] = field(default_factory=dict)
+    """Each task's revision, part of its runs' identity (:func:`slackrl.train.envs.task_revision`, stamped by
+    :meth:`with_task_revisions` where the tasks are known); a task not named here has revision 0."""
+
+    def with_task_revisions(self, task_revision: Callable[[str], int]) -> Experiment:
+        """This experiment with every task's revision looked up."""
+        return dataclasses.replace(self, task_revisions={t: int(task_revision(t)) for t in self.tasks})
 
     def keys_set_for(self, task: str) -> set[str]:
         """The TrainConfig fields this experiment sets explicitly for ``task``: in its config (and ``--set``), in a
@@ -214,14 +207,13 @@ class Experiment:
 
     def runs(self) -> list[RunSpec]:
         """Expand into one RunSpec per (task, variant, method, seed), in that nesting order."""
-        from slackrl.train.envs import task_revision  # gymnasium's registry: only where runs are made
         specs: list[RunSpec] = []
         variants = self.variants or {"": {}}
         for task, (variant, variant_overrides) in ((t, v) for t in self.tasks for v in variants.items()):
             settings = self.per_task.get(task, TaskSettings())
             where = f"experiment '{self.name}', task '{task}'" + (f", variant '{variant}'" if variant else "") + ": "
             config = build_config(self.preset, {**self.overrides, **variant_overrides, **settings.overrides}, where)
-            revision = task_revision(task)
+            revision = self.task_revisions.get(task, 0)
             for method in self.methods:
                 for seed in self.seeds:
                     specs.append(

@@ -30,7 +30,7 @@ from slackrl.store import StoreWriter, connect
 from slackrl.store.prune import plan_prune
 from slackrl.store.selection import Definition, Selection, choose
 from slackrl.sweep.scheduler import validate_experiment
-from slackrl.train.envs import task_info
+from slackrl.train.envs import task_info, task_revision
 from slackrl.train.policy import load_policy, policy_blob
 from slackrl.train.tensorfile import tensor_bytes
 
@@ -43,8 +43,10 @@ CONDITIONS = ("fixed", "vanilla", "weight", "interaction")
 
 
 def _experiment(conditions=CONDITIONS) -> Experiment:
-    return Experiment("cond", (SHORT,), ("sac", "slack"), (0, 1), Budget("steps", 100), test_episodes=2,
-                      per_task={SHORT: TaskSettings(test_conditions=tuple(conditions))})
+    """The impedance task's study, its revision looked up as `slackrl train` does."""
+    experiment = Experiment("cond", (SHORT,), ("sac", "slack"), (0, 1), Budget("steps", 100), test_episodes=2,
+                            per_task={SHORT: TaskSettings(test_conditions=tuple(conditions))})
+    return experiment.with_task_revisions(task_revision)
 
 
 @pytest.fixture(scope="module")
@@ -184,6 +186,7 @@ def test_a_baseline_is_not_shown_without_its_trained_runs(tested_db):
     db, _ = tested_db
     longer = Experiment("cond", (SHORT,), ("sac", "slack"), (0, 1), Budget("steps", 200), test_episodes=2,
                         per_task={SHORT: TaskSettings(test_conditions=CONDITIONS)})
+    longer = longer.with_task_revisions(task_revision)
     definition = Definition(longer.resolved(), longer.config_hash, longer.run_keys())
     fixed = results.runs(db, "cond").query("method == 'fixed'")
     assert {("fixed", int(s), h) for s, h in zip(fixed.seed, fixed.config_hash)} <= {k[1:] for k in longer.run_keys()}

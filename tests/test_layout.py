@@ -1,4 +1,5 @@
-"""The layering of the package, read from its import statements with ``ast`` (nothing is imported)."""
+"""The layering of the package (docs/architecture.md), read from its import statements with ``ast``: every import,
+deferred ones inside functions included, is checked; nothing is imported."""
 
 import ast
 from pathlib import Path
@@ -6,13 +7,52 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "slackrl"
-FORBIDDEN = {  # layer -> what its modules must not import, at any depth of the code
-    "algo": ("slackrl.store", "slackrl.sweep", "slackrl.report", "slackrl.evaluation", "slackrl.train", "gymnasium"),
-    "store": ("torch", "gymnasium", "slackrl.algo", "slackrl.train", "slackrl.tasks"),
-    "report": ("torch", "gymnasium", "slackrl.algo", "slackrl.train", "slackrl.tasks"),
-    "tasks": ("torch", "slackrl.algo", "slackrl.train", "slackrl.sweep", "slackrl.store", "slackrl.evaluation",
-              "slackrl.report"),
+CONTRACTS = {"errors", "config", "conditions", "experiments", "records"}
+"""What every layer shares: errors, the config dataclasses, the experiment definitions, the record types."""
+FILES = {"artifacts", "atomicfile", "storage"}
+"""Where run files live and how they are written (no torch, no SQL)."""
+MAY_IMPORT: dict[str, set[str]] = {  # unit (a subpackage or a top-level module) -> the units it may import
+    "errors": set(),
+    "records": set(),
+    "config": {"errors"},
+    "conditions": {"errors"},
+    "experiments": {"errors", "config", "conditions"},
+    "artifacts": {"errors"},
+    "atomicfile": {"errors", "artifacts"},
+    "storage": {"errors", "artifacts"},
+    "algo": {"errors", "config"},
+    "tasks": {"errors", "conditions"},
+    "train": CONTRACTS - {"experiments"} | FILES | {"algo", "tasks"},
+    "store": CONTRACTS | FILES,
+    "sweep": CONTRACTS | FILES | {"algo", "train", "store"},
+    "wrappers": {"errors"},
+    "evaluation": CONTRACTS | FILES | {"algo", "train", "store", "sweep", "wrappers"},
+    "report": CONTRACTS | {"store"},
+    "results": {"store"},
+    "status": {"errors", "store"},
+    "tensorboard": {"errors", "records"},
+    "export": {"errors", "store", "tensorboard"},
+    "progress": {"records", "store", "sweep"},
+    "cli": {"*"},
 }
+"""The package root (``from slackrl import __version__``) may be imported by every unit."""
+ONLY_IN: dict[str, set[str]] = {  # a third-party module -> the only units that may import it
+    "sqlite3": {"store"},
+    "torch": {"algo", "train", "sweep", "evaluation"},
+    "gymnasium": {"tasks", "train", "wrappers", "evaluation"},
+    "mujoco": {"tasks", "train"},
+    "pybullet_envs_gymnasium": {"train"},
+    "ray": {"sweep"},
+    "typer": {"cli"},
+}
+
+
+def unit_of(module: str, package: Path) -> str | None:
+    """'slackrl.store.db' -> 'store', 'slackrl.cli' -> 'cli'; None for the package root and names outside it."""
+    parts = module.split(".")
+    if parts[0] != "slackrl" or len(parts) == 1:
+        return None
+    return parts[1] if (package / parts[1]).is_dir() or (package / f"{parts[1]}.py").is_file() else None
 
 
 def import_graph(package: Path, top_level_only: bool = False) -> dict[str, set[str]]:
@@ -33,15 +73,26 @@ def import_graph(package: Path, top_level_only: bool = False) -> dict[str, set[s
     return graph
 
 
-def broken_rules(graph: dict[str, set[str]]) -> list[str]:
-    """'module imports name' for every import that its layer forbids."""
-    return [
-        f"{module} imports {name}"
-        for module, names in sorted(graph.items())
-        for banned in FORBIDDEN.get(module.split(".")[1] if "." in module else "", ())
-        for name in sorted(names)
-        if name == banned or name.startswith(banned + ".")
-    ]
+def broken_rules(graph: dict[str, set[str]], package: Path = PACKAGE) -> list[str]:
+    """'module imports name' for every import its unit may not make, and 'module has no rule' for a unit that
+    :data:`MAY_IMPORT` does not name."""
+    broken = []
+    for module, names in sorted(graph.items()):
+        unit = unit_of(module, package)
+        if unit is None:
+            continue
+        if unit not in MAY_IMPORT:
+            broken.append(f"{module} has no rule")
+            continue
+        allowed = MAY_IMPORT[unit]
+        for name in sorted(names):
+            other = unit_of(name, package)
+            if other is not None and other != unit and "*" not in allowed and other not in allowed:
+                broken.append(f"{module} imports {name}")
+            top = name.split(".")[0]
+            if top in ONLY_IN and unit not in ONLY_IN[top]:
+                broken.append(f"{module} imports {name}")
+    return sorted(set(broken))
 
 
 def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
@@ -69,6 +120,26 @@ def test_layers_import_only_what_they_may():
     assert broken_rules(import_graph(PACKAGE)) == []
 
 
+def test_every_unit_of_the_package_has_a_rule():
+    units = {p.stem for p in PACKAGE.glob("*.py") if p.stem != "__init__"} | {
+        p.name for p in PACKAGE.iterdir() if (p / "__init__.py").is_file()}
+    assert units == set(MAY_IMPORT)
+
+
+def test_the_layers_form_no_loop():
+    """Apart from the CLI on top, no unit may import one that may import it back (directly or not)."""
+    reach = {u: {v for v in allowed if v != "*"} for u, allowed in MAY_IMPORT.items()}
+    changed = True
+    while changed:  # transitive closure
+        changed = False
+        for u in reach:
+            more = set().union(*(reach[v] for v in reach[u])) - reach[u]
+            if more:
+                reach[u] |= more
+                changed = True
+    assert [u for u in reach if u in reach[u]] == []
+
+
 def test_no_import_cycles():
     assert find_cycle(import_graph(PACKAGE, top_level_only=True)) is None
 
@@ -79,12 +150,21 @@ def test_no_import_cycles():
         ("algo/bad.py", "def f():\n    from slackrl.store import db\n", "slackrl.algo.bad imports slackrl.store"),
         ("report/bad.py", "import torch\n", "slackrl.report.bad imports torch"),
         ("store/bad.py", "from gymnasium import spaces\n", "slackrl.store.bad imports gymnasium"),
+        ("report/bad.py", "def f():\n    import sqlite3\n", "slackrl.report.bad imports sqlite3"),
+        ("experiments.py", "def f():\n    from slackrl.train.envs import task_revision\n",
+         "slackrl.experiments imports slackrl.train.envs"),
+        ("train/bad.py", "from slackrl.experiments import Budget\n", "slackrl.train.bad imports slackrl.experiments"),
+        ("newthing.py", "x = 1\n", "slackrl.newthing has no rule"),
     ],
 )
 def test_a_broken_rule_is_reported(tmp_path, module, source, expected):
-    (tmp_path / "slackrl" / module).parent.mkdir(parents=True)
-    (tmp_path / "slackrl" / module).write_text(source)
-    assert expected in broken_rules(import_graph(tmp_path / "slackrl"))
+    root = tmp_path / "slackrl"
+    for unit in ("algo", "report", "store", "train"):
+        (root / unit).mkdir(parents=True)
+        (root / unit / "__init__.py").write_text("")
+    (root / "experiments.py").write_text("")
+    (root / module).write_text(source)
+    assert expected in broken_rules(import_graph(root), root)
 
 
 def test_a_cycle_is_reported(tmp_path):
@@ -93,9 +173,3 @@ def test_a_cycle_is_reported(tmp_path):
     (tmp_path / "slackrl" / "b.py").write_text("import slackrl.a\n")
     (tmp_path / "slackrl" / "c.py").write_text("def f():\n    import slackrl.a\n")
     assert find_cycle(import_graph(tmp_path / "slackrl", top_level_only=True)) == ["slackrl.a", "slackrl.b", "slackrl.a"]
-
-
-def test_only_the_store_imports_sqlite3():
-    """One door to the database: every other layer goes through store's writer and read API."""
-    graph = import_graph(PACKAGE)
-    assert sorted(m for m, names in graph.items() if "sqlite3" in names and not m.startswith("slackrl.store")) == []

@@ -20,7 +20,7 @@ from slackrl.sweep.executors import connect_backend, make_executor
 from slackrl.experiments import baseline_config, config_hash
 from slackrl.records import RunFailed, RunRecord, TaskFacts, TestFailed, TestSetDone
 from slackrl.train.envs import task_conditions
-from slackrl.sweep.scheduler import default_workers, resolve_device
+from slackrl.train.devices import default_workers, resolve_device
 from slackrl.store import StoreWriter, connect
 
 

@@ -15,12 +15,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
 
-import torch
-
 from slackrl.conditions import check_conditions
 from slackrl.config import BOX_ONLY_FIELDS, BOX_ONLY_TEST_SETTINGS, DISCRETE_ONLY_FIELDS
 from slackrl.experiments import Experiment
-from slackrl.train.envs import TaskInfo, check_task, task_conditions, task_info
+from slackrl.train.envs import TaskInfo, check_task, task_conditions, task_info, task_revision
 from slackrl.errors import ConfigError, did_you_mean
 from slackrl.storage import check_storage_folder, place_marker
 from slackrl.sweep.executors import connect_backend, make_executor
@@ -30,32 +28,13 @@ from slackrl.store.filesystem import check_local_database
 from slackrl.store.heartbeat import Heartbeat
 from slackrl.store.writer import RunRow, owner_id
 from slackrl.algo.temperature import check_delta_bar
+from slackrl.train.devices import default_workers, resolve_device
 from slackrl.train.trainer import GroupSpec, MemberSpec
-
-DEVICES = ("cpu", "cuda", "auto")
-
-
-def resolve_device(device: str) -> str:
-    """'auto' → 'cuda' when available, else 'cpu'; ConfigError for unknown names or a missing GPU."""
-    if device not in DEVICES and not device.startswith("cuda:"):
-        raise ConfigError(f"--device {device!r}: expected one of {', '.join(DEVICES)}{did_you_mean(device, DEVICES)}")
-    if device == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise ConfigError(f"--device {device}: no CUDA device is available (torch {torch.__version__})")
-    return device
 
 
 def default_group_size(device: str) -> int:
     """Members per group: small on CPU (the per-core cost barely changes with M), large on a GPU."""
     return 24 if device.startswith("cuda") else 6
-
-
-def default_workers(device: str) -> int:
-    """Worker processes: one per core on CPU, one per GPU otherwise."""
-    if device.startswith("cuda"):
-        return max(torch.cuda.device_count(), 1)
-    return max(os.cpu_count() or 1, 1)
 
 
 def worker_threads(backend: str, workers: int, device: str) -> int:
@@ -176,6 +155,7 @@ def run_experiment(
     on_plan: Callable[[list[RunRow]], None] | None = None,
 ) -> SweepSummary:
     """Train every unfinished run of ``experiment``; records are written to ``db_path`` as they arrive."""
+    experiment = experiment.with_task_revisions(task_revision)
     task_facts = validate_experiment(experiment)
     device = resolve_device(options.device)
     check_local_database(db_path, options.allow_network_db)

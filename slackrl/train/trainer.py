@@ -21,8 +21,7 @@ from slackrl import artifacts
 from slackrl.storage import check_worker_storage
 from slackrl.train.checkpoint import (MemberCheckpoint, learner_member_state, load_checkpoint, load_learner_member_state,
                                       save_checkpoint)
-from slackrl.config import TrainConfig
-from slackrl.experiments import Budget
+from slackrl.config import Budget, TrainConfig
 from slackrl.train.envs import action_norm, env_action, make_env, task_info
 from slackrl.algo.discrete import DiscreteLearner
 from slackrl.algo.learner import Learner
