@@ -1,9 +1,7 @@
-"""AT-soft and CAT-soft: hand-computed steps, ν on an outlier, consolidation, the Polyak limit, per-critic and
+"""AT-soft and CAT-soft: a hand-computed step, a float64 reference, ν on an outlier, consolidation, the Polyak limit, per-critic and
 per-member independence, the active mask, the state round trip."""
 
 from __future__ import annotations
-
-import math
 
 import pytest
 import torch
@@ -11,56 +9,53 @@ import torch
 from slackrl.algo.targets.catsoft import ATSoftTarget
 from slackrl.algo.targets.polyak import PolyakTarget
 
-TINY = torch.finfo(torch.float32).tiny
-
-
-def _by_hand(theta, bar, sigma2, nu, tau, lam, eps, k=1.0, beta_dof=0.9):
-    """One AT-soft/CAT-soft update of one slice, on Python floats, from the equations of ATSoftTarget's docstring."""
-    d = len(theta)
-    delta = [t - b for t, b in zip(theta, bar)]
-    s = [x * x for x in delta]
-    dist = sum(si / vi for si, vi in zip(s, sigma2)) / d
-    w, w_max = (nu + 1) / (nu + dist), (nu + 1) / nu
-    kappa = w / w_max
-    rate = tau * kappa
-    bar = [b + rate * x for b, x in zip(bar, delta)]
-    sigma2 = [v + rate * (si + max(eps**2, (si - dist * v) / nu) - v) for v, si in zip(sigma2, s)]
-    theta = [t - lam * tau * (1 - kappa) * x for t, x in zip(theta, delta)]
-    w_dof = w - math.log(max(w, TINY))
-    tau_dof = w_dof / max(w_max - math.log(w_max), -math.log(TINY)) * (1 - beta_dof)
-    nu = (1 - tau_dof) * nu + tau_dof * ((k + eps) + (1 - k / nu) * (nu + (nu + 2) / (nu + 1)) / w_dof)
-    return theta, bar, sigma2, nu, kappa
-
-
 @pytest.mark.parametrize("lam", [0.0, 1.0, 0.5])
-def test_two_updates_match_hand_computation(lam: float) -> None:
+def test_one_update_matches_the_hand_computed_step(lam: float) -> None:
+    """θ = (1, −2, 0.5), θ̄ = (0, −1, 0.5), σ² = 1, ν = k + ε = 1.1, τ = ε = 0.1, worked out by hand:
+    Δ = (1, −1, 0), s = (1, 1, 0), D = 2/3; w = 2.1/(1.1 + 2/3) = 63/53, w_max = 2.1/1.1 = 21/11, κ = 33/53."""
     tau, eps = 0.1, 0.1
     online = torch.tensor([[1.0, -2.0, 0.5]], dtype=torch.float64)
     target = torch.tensor([[0.0, -1.0, 0.5]], dtype=torch.float64)
     rule = ATSoftTarget([online], [target], tau=tau, consolidation=lam, eps=eps, sigma2_init=1.0)
-    theta, bar, sigma2, nu = [1.0, -2.0, 0.5], [0.0, -1.0, 0.5], [1.0, 1.0, 1.0], 1.0 + eps
     rule.update()
-    theta, bar, sigma2, nu, kappa = _by_hand(theta, bar, sigma2, nu, tau, lam, eps)
-    # the first update, worked out: s = (1, 1, 0), σ² = (1, 1, 1) → D = 2/3; κ = ν/(ν + D) = 1.1/(1.1 + 2/3)
-    assert kappa == pytest.approx(1.1 / (1.1 + 2.0 / 3.0), rel=1e-12)
-    assert bar[0] == pytest.approx(0.1 * 1.1 / (1.1 + 2.0 / 3.0), rel=1e-12)
+    kappa = 33 / 53
     kw = dict(rtol=1e-12, atol=1e-15)
-    torch.testing.assert_close(target[0], torch.tensor(bar, dtype=torch.float64), **kw)
-    torch.testing.assert_close(online[0], torch.tensor(theta, dtype=torch.float64), **kw)
+    # θ̄ ← θ̄ + τκΔ: the target moves by 0.1 · 33/53 = 3.3/53 toward θ where they differ
+    torch.testing.assert_close(target[0], torch.tensor([3.3 / 53, -1 - 3.3 / 53, 0.5], dtype=torch.float64), **kw)
+    # θ ← θ − λτ(1 − κ)Δ = θ − λ · 0.1 · 20/53 · Δ
+    torch.testing.assert_close(online[0], torch.tensor([1 - 2 * lam / 53, -2 + 2 * lam / 53, 0.5], dtype=torch.float64),
+                               **kw)
+    # σ² ← σ² + τκ(s + max(ε², (s − Dσ²)/ν) − σ²): (s − D)/ν = (1/3)/1.1 = 1/3.3 for the first two elements, so
+    # σ² = 1 + 0.1 · 33/53 / 3.3 = 1 + 1/53; the third's floor ε² = 0.01 gives 1 + 0.1 · 33/53 · (0.01 − 1)
     state = rule.state_dict()
-    torch.testing.assert_close(state["sigma2"][0][0], torch.tensor(sigma2, dtype=torch.float64), **kw)
-    assert state["dof"][0].item() == pytest.approx(nu, rel=1e-12)
-    # σ²₁ ← 1 + τκ (1 + max(ε², (1 − D)/ν) − 1) = 1 + 0.1 κ (1/3)/1.1
-    assert state["sigma2"][0][0][0].item() == pytest.approx(1.0 + 0.1 * kappa * (1.0 / 3.0) / 1.1, rel=1e-12)
+    torch.testing.assert_close(state["sigma2"][0][0], torch.tensor(
+        [1 + 1 / 53, 1 + 1 / 53, 1 - 0.1 * kappa * 0.99], dtype=torch.float64), **kw)
+    # ν: w_dof = w − ln w = 1.0158364, τ_dof = w_dof / max(w_max − ln w_max, −ln tiny₃₂ = 126 ln 2) · (1 − β_ν)
+    # = 0.0011631287, ν's target (k + ε) + (1 − k/ν)(ν + (ν + 2)/(ν + 1))/w_dof = 1.3305481,
+    # ν ← (1 − τ_dof) · 1.1 + τ_dof · 1.3305481 = 1.1002681570868966
+    assert state["dof"][0].item() == pytest.approx(1.1002681570868966, rel=1e-12)
 
-    online.add_(torch.tensor([[0.3, 0.2, -0.4]], dtype=torch.float64))  # the main network moved on
-    theta = [t + x for t, x in zip(theta, [0.3, 0.2, -0.4])]
-    rule.update()
-    theta, bar, sigma2, nu, _ = _by_hand(theta, bar, sigma2, nu, tau, lam, eps)
-    torch.testing.assert_close(target[0], torch.tensor(bar, dtype=torch.float64), **kw)
-    torch.testing.assert_close(online[0], torch.tensor(theta, dtype=torch.float64), **kw)
-    torch.testing.assert_close(rule.state_dict()["sigma2"][0][0], torch.tensor(sigma2, dtype=torch.float64), **kw)
-    assert rule.state_dict()["dof"][0].item() == pytest.approx(nu, rel=1e-12)
+
+@pytest.mark.parametrize("lam", [0.0, 1.0])
+def test_float32_weights_follow_the_float64_reference(lam: float) -> None:
+    """Twenty updates of float32 weights track the same updates of float64 weights to float32's resolution."""
+    gen = torch.Generator().manual_seed(3)
+    start = torch.randn(2, 2, 3, 4, generator=gen, dtype=torch.float64)
+    moves = [0.05 * torch.randn(2, 2, 3, 4, generator=gen, dtype=torch.float64) for _ in range(20)]
+    runs = {}
+    for dtype in (torch.float64, torch.float32):
+        online, target = [start.to(dtype, copy=True)], [(start + 0.1).to(dtype)]
+        rule = ATSoftTarget(online, target, tau=0.05, consolidation=lam)
+        for move in moves:
+            online[0].add_(move.to(dtype))
+            rule.update()
+        runs[dtype] = (online[0], target[0], rule.state_dict()["dof"][0])
+    (on64, tg64, nu64), (on32, tg32, nu32) = runs[torch.float64], runs[torch.float32]
+    assert tg32.dtype == torch.float32
+    torch.testing.assert_close(tg32.double(), tg64, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(on32.double(), on64, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(nu32.double(), nu64, rtol=1e-5, atol=0.0)
+    assert not torch.equal(tg64, start + 0.1)  # the target did move
 
 
 def test_full_consolidation_closes_the_gap_at_rate_tau() -> None:
@@ -246,12 +241,12 @@ def test_a_members_cat_soft_state_survives_its_checkpoint() -> None:
 
     from slackrl.config import build_config
     from slackrl.train.checkpoint import learner_member_state, load_learner_member_state
-    from tests.test_members import _run_updates
+    from tests.helpers import run_updates
 
     config = build_config("paper", {"hidden": [8], "batch_size": 16, "l2c2": False, "target_update": "cat-soft"})
-    learner, _ = _run_updates(config, [31, 32], ["slack", "sac"], 4)
+    learner, _ = run_updates(config, [31, 32], ["slack", "sac"], 4)
     saved = learner_member_state(learner, 1)
-    fresh, _ = _run_updates(config, [40, 41, 42], ["sac", "sac", "slack"], 1)
+    fresh, _ = run_updates(config, [40, 41, 42], ["sac", "sac", "slack"], 1)
     load_learner_member_state(fresh, 2, saved)
     mine, theirs = learner.target_update.state_dict(), fresh.target_update.state_dict()
     for key in ("sigma2", "dof"):

@@ -10,10 +10,9 @@ from typer.testing import CliRunner
 
 from slackrl import __version__, results
 from slackrl.cli import app
+from tests.helpers import TINY, assert_figure
 
 runner = CliRunner()
-TINY = ["--set", "hidden=[16]", "--set", "batch_size=16", "--set", "learning_starts=50", "--quiet", "--workers", "1",
-        "--device", "cpu"]
 
 
 def invoke(*args: str):
@@ -82,7 +81,8 @@ def test_train_runs_status_eval_end_to_end(tmp_path):
     reported = invoke("report", "--db", db, "--experiment", "cli")
     assert reported.exit_code == 0, reported.output
     report_dir = tmp_path / "r" / "s-cli" / "report"  # named after the database, like its policies
-    assert (report_dir / "report.html").is_file() and (report_dir / "fig2_returns.png").is_file()
+    assert (report_dir / "report.html").is_file()
+    assert_figure(report_dir / "fig2_returns.png")
     unknown = runner.invoke(app, ["report", "--db", db, "--experiment", "nope"])
     assert unknown.exit_code == 2 and "nope" in unknown.output
 

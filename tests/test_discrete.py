@@ -30,7 +30,7 @@ from slackrl.train.envs import make_env, task_info
 from slackrl.train.policy import Policy, load_policy
 from slackrl.train.trainer import GroupSpec, MemberSpec, train_group
 from slackrl.wrappers import PerturbDiscreteAction
-from tests.test_members import N_ACTIONS, OBS, _run_updates
+from tests.helpers import N_ACTIONS, OBS, run_updates
 
 LN2, LN3 = math.log(2.0), math.log(3.0)
 TINY = {"hidden": [16, 16], "batch_size": 16, "learning_starts": 40, "checkpoint_every": 0}
@@ -123,8 +123,8 @@ def test_every_target_rule_updates_the_q_of_all_actions_per_member(rule):
     """The target rules act on the critics' parameters: with Q(s, ·) they run unchanged, each member's target
     following its own critics (a SAC member of a mixed group against its lone run), and the target moves."""
     config = build_config("sb3", {"hidden": [16], "batch_size": 16, "target_update": rule, "tau": 0.5})
-    group, group_hist = _run_updates(config, [31, 32], ["slack", "sac"], 4, discrete=True)
-    lone, lone_hist = _run_updates(config, [32], ["sac"], 4, discrete=True)
+    group, group_hist = run_updates(config, [31, 32], ["slack", "sac"], 4, discrete=True)
+    lone, lone_hist = run_updates(config, [32], ["sac"], 4, discrete=True)
     for g, l in zip(group_hist, lone_hist):
         torch.testing.assert_close(g.critic_loss[1], l.critic_loss[0], rtol=1e-4, atol=1e-5)
     for key, value in lone.critic_target.state_dict().items():

@@ -19,6 +19,7 @@ from slackrl.evaluation.episodes import episode_seed, evaluate_policy, perturb, 
 from slackrl.train.policy import load_policy
 from slackrl.sweep.scheduler import SweepOptions, run_experiment
 from slackrl import results
+from tests.helpers import assert_drawn, gif_frames
 
 
 def test_perturbation_replaces_at_rate_p_and_stays_within_the_amplitude():
@@ -167,6 +168,11 @@ def test_render_one_policy_to_a_gif_or_say_why_not(trained_db, tmp_path):
             render_policy(run.policy_path, int(run.seed), out, max_steps=5)
         return
     frames = render_policy(run.policy_path, int(run.seed), out, max_steps=5)
-    assert frames == 6 and out.stat().st_size > 1000
+    images = gif_frames(out)
+    assert frames == len(images) == 6  # the reset's frame and one per step
+    assert {image.shape for image in images} == {(500, 500, 3)}  # gymnasium's Pendulum draws 500 × 500 pixels
+    for image in images:
+        assert_drawn(image)
+    assert any((a != b).any() for a, b in zip(images, images[1:]))  # the pendulum moves
     with pytest.raises(SlackrlError, match="expected a .mp4 or .gif"):
         render_policy(run.policy_path, int(run.seed), tmp_path / "x.avi")

@@ -14,6 +14,7 @@ from slackrl.tasks.impedance import (
     GAS_SPRING_OFFSET, KD_INIT, KP_INIT, OBS_LAYOUT, VariableImpedanceEnv, apply_action, reward,
 )
 from slackrl.tasks.trajectory import AMPLITUDE_XY, AMPLITUDE_Z, OMEGA, ScriptedHuman, SineTrajectory
+from tests.helpers import assert_drawn, gif_frames
 
 G = 9.81
 CENTRE = np.array([0.0, 0.7, -1.6, -0.7, 0.0])
@@ -246,4 +247,8 @@ def test_the_arm_renders_offscreen_or_says_why_not(tmp_path):
     except SlackrlError as exc:  # no EGL/OSMesa here: the message says which packages give one
         assert "libegl1" in str(exc) and "libosmesa6" in str(exc)
         pytest.skip(f"no offscreen GL: {exc}")
-    assert frames == 3 and out.stat().st_size > 1000
+    images = gif_frames(out)
+    assert frames == len(images) == 3
+    assert len({image.shape for image in images}) == 1
+    for image in images:
+        assert_drawn(image)

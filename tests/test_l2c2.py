@@ -15,7 +15,7 @@ from slackrl.algo.buffer import Batch
 from slackrl.algo.l2c2 import L2C2, categorical_kl, gaussian_kl
 from slackrl.algo.nets import member_generators
 from slackrl.config import build_config
-from tests.test_members import _run_updates
+from tests.helpers import run_updates
 
 LN3 = math.log(3.0)
 
@@ -142,15 +142,15 @@ def test_learner_with_l2c2_and_cat_soft_keeps_members_independent(discrete: bool
     config_overrides = {"hidden": [16, 16], "batch_size": 32, "l2c2": True, "target_update": "cat-soft"}
     config = build_config("paper", config_overrides)
     seeds, methods = [21, 22, 23], ["slack", "sac", "slack"]
-    group, group_hist = _run_updates(config, seeds, methods, 15, discrete)
-    lone, lone_hist = _run_updates(config, [seeds[2]], [methods[2]], 15, discrete)
+    group, group_hist = run_updates(config, seeds, methods, 15, discrete)
+    lone, lone_hist = run_updates(config, [seeds[2]], [methods[2]], 15, discrete)
     for g, l in zip(group_hist, lone_hist):
         for name in ("critic_loss", "actor_loss"):
             torch.testing.assert_close(getattr(g, name)[2], getattr(l, name)[0], rtol=1e-4, atol=1e-5)
     for key, value in lone.critic_target.state_dict().items():
         torch.testing.assert_close(group.critic_target.state_dict()[key][2], value[0], rtol=1e-4, atol=1e-5)
     # the penalty is really there: the same updates without L2C2 give other losses
-    plain, plain_hist = _run_updates(build_config("paper", {**config_overrides, "l2c2": False}), [seeds[2]], [methods[2]], 1,
+    plain, plain_hist = run_updates(build_config("paper", {**config_overrides, "l2c2": False}), [seeds[2]], [methods[2]], 1,
                                      discrete)
     assert not torch.allclose(plain_hist[0].critic_loss, lone_hist[0].critic_loss)
     assert not torch.allclose(plain_hist[0].actor_loss, lone_hist[0].actor_loss)

@@ -15,45 +15,15 @@ from slackrl.algo.discrete import DiscreteLearner
 from slackrl.algo.learner import Learner
 from slackrl.records import EpisodeEnded, ListSink
 from slackrl.train.trainer import GroupSpec, MemberSpec, train_group
-
-OBS, ACT = 3, 1
-
-
-N_ACTIONS = 3
-"""|A| of the discrete learner's tests."""
-
-
-def _fill(buffer: ReplayBuffer, slot: int, seed: int, n: int = 300, discrete: bool = False) -> None:
-    """Synthetic transitions that depend only on the member's seed (action indices for a discrete learner)."""
-    rng = np.random.default_rng(seed)
-    for _ in range(n):
-        term = (rng.random(1) < 0.05).astype(float)
-        act = rng.integers(N_ACTIONS, size=(1, 1)) if discrete else rng.uniform(-1, 1, (1, ACT))
-        buffer.add(np.array([slot]), rng.normal(size=(1, OBS)), act, rng.normal(size=1),
-                   rng.normal(size=(1, OBS)), term, term > 0)
-
-
-def _run_updates(config, seeds, methods, updates: int, discrete: bool = False):
-    learner = (DiscreteLearner(config, OBS, N_ACTIONS, seeds, methods) if discrete
-               else Learner(config, OBS, ACT, seeds, methods))
-    buffer = ReplayBuffer(len(seeds), 1000, OBS, learner.action_width)
-    for slot, seed in enumerate(seeds):
-        _fill(buffer, slot, seed, discrete=discrete)
-    history = []
-    active = np.ones(len(seeds), dtype=bool)
-    for _ in range(updates):
-        out = learner.update(buffer.sample(config.batch_size, learner.replay_rngs, active), active)
-        history.append(type(out)(*(v.clone() for v in out)))
-    return learner, history
-
+from tests.helpers import ACT, OBS, fill_buffer, run_updates
 
 @pytest.mark.parametrize("optimizer, discrete", [("adam", False), ("adaterm", False), ("adam", True)])
 def test_member_in_group_of_four_equals_lone_run(optimizer, discrete):
     config = build_config("sb3", {"hidden": [32, 32], "batch_size": 64, "optimizer": optimizer})
     seeds, methods = [11, 12, 13, 14], ["sac", "slack", "slack", "sac"]
-    group, group_hist = _run_updates(config, seeds, methods, 50, discrete)
+    group, group_hist = run_updates(config, seeds, methods, 50, discrete)
     for slot in (1, 3):  # a slack member and a SAC member, each against its lone run
-        lone, lone_hist = _run_updates(config, [seeds[slot]], [methods[slot]], 50, discrete)
+        lone, lone_hist = run_updates(config, [seeds[slot]], [methods[slot]], 50, discrete)
         for step, (g, l) in enumerate(zip(group_hist, lone_hist)):
             for name in ("critic_loss", "actor_loss", "alpha_loss"):
                 torch.testing.assert_close(getattr(g, name)[slot], getattr(l, name)[0], rtol=1e-4, atol=1e-5,
@@ -90,8 +60,8 @@ def test_inactive_member_does_not_move_and_the_active_one_does(optimizer, target
                                   "target_update": target_update})
     learner = Learner(config, OBS, ACT, [1, 2], ["slack", "slack"])
     buffer = ReplayBuffer(2, 100, OBS, ACT)
-    _fill(buffer, 0, 1, 50)
-    _fill(buffer, 1, 2, 50)
+    fill_buffer(buffer, 0, 1, 50)
+    fill_buffer(buffer, 1, 2, 50)
     both = np.array([True, True])
     for _ in range(3):  # both train for a while: every optimiser and target statistic exists
         learner.update(buffer.sample(16, learner.replay_rngs, both), both)
@@ -116,9 +86,9 @@ def test_active_member_of_a_partly_frozen_group_trains_as_it_would_alone():
     group = Learner(config, OBS, ACT, [1, 2], ["slack", "sac"])
     lone = Learner(config, OBS, ACT, [1], ["slack"])
     group_buffer, lone_buffer = ReplayBuffer(2, 100, OBS, ACT), ReplayBuffer(1, 100, OBS, ACT)
-    _fill(group_buffer, 0, 1, 50)
-    _fill(group_buffer, 1, 2, 50)
-    _fill(lone_buffer, 0, 1, 50)
+    fill_buffer(group_buffer, 0, 1, 50)
+    fill_buffer(group_buffer, 1, 2, 50)
+    fill_buffer(lone_buffer, 0, 1, 50)
     for active in [np.array([True, True])] * 3 + [np.array([True, False])] * 10:
         group.update(group_buffer.sample(16, group.replay_rngs, active), active)
         lone.update(lone_buffer.sample(16, lone.replay_rngs, active[:1]), active[:1])

@@ -12,7 +12,6 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from PIL import Image
 from scipy import ndimage
 
 from slackrl.experiments import Budget, Experiment
@@ -23,6 +22,7 @@ from slackrl.report import data as rdata
 from slackrl.report import tables
 from slackrl.report.style import METHOD_COLORS
 from slackrl.store import StoreWriter, connect
+from tests.helpers import decode_png
 
 TASKS = ("Pendulum-v1", "Hopper-v4", "HopperBulletEnv-v0", "MadeUp-v0")
 ACT_DIM = {"Pendulum-v1": 1, "Hopper-v4": 3, "HopperBulletEnv-v0": 3, "MadeUp-v0": 2}
@@ -143,13 +143,6 @@ STATS_FILES = ("stats_per_task.csv", "stats_comparisons.csv", "stats_aggregate.c
 
 
 # ------------------------------------------------------------------ files
-def _decode_png(path: Path) -> tuple[np.ndarray, tuple[float, float]]:
-    """The PNG's RGB pixels in [0, 1] (fully decoded) and its stated resolution in dots per inch."""
-    with Image.open(path) as image:
-        assert image.format == "PNG"
-        return np.asarray(image.convert("RGB"), dtype=float) / 255.0, image.info["dpi"]
-
-
 def _count_panels(rgb: np.ndarray) -> int:
     """Axes in a figure, counted by their left spines: near-black vertical lines over 12% of the height."""
     dark = (rgb < 0.2).all(axis=-1)
@@ -168,7 +161,7 @@ def test_every_file_exists(report):
     for name in FIGURES:
         path = report.out_dir / f"{name}.png"
         assert path.is_file() and path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
-        _decode_png(path)
+        decode_png(path)
     for name in STATS_FILES + ("report.html",):
         assert (report.out_dir / name).is_file(), name
     assert report.html == report.out_dir / "report.html"
@@ -176,10 +169,10 @@ def test_every_file_exists(report):
 
 
 def test_figures_have_a_panel_per_task_in_the_method_colours(report):
-    rgb, _ = _decode_png(report.out_dir / "fig1_delta_loss.png")
+    rgb, _ = decode_png(report.out_dir / "fig1_delta_loss.png")
     assert _count_panels(rgb) == 2  # Fig. 1 is not per task: one panel per reading of eq. (12)'s switch
     for name in (f for f in FIGURES if f != "fig1_delta_loss"):
-        rgb, dpi = _decode_png(report.out_dir / f"{name}.png")
+        rgb, dpi = decode_png(report.out_dir / f"{name}.png")
         assert dpi == pytest.approx((200, 200), abs=0.01), name
         # four tasks, one panel each; the aggregate figure: IQM of four metrics and P(slack > SAC)
         assert _count_panels(rgb) == (5 if name == "extra_aggregate" else 4), name

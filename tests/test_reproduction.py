@@ -14,6 +14,7 @@ from slackrl.records import EpisodeEnded, RunFinished, RunStarted, TaskFacts
 from slackrl.report import data as rdata
 from slackrl.report import reproduction, tables
 from slackrl.store import StoreWriter, connect
+from tests.helpers import assert_figure
 
 REPO = Path(__file__).resolve().parents[1]
 TASKS = ("Hopper-v4", "HopperBulletEnv-v0")
@@ -99,7 +100,7 @@ def test_claims_use_the_reports_numbers(page):
 def test_figures_are_copied_and_linked(page):
     root, text, _ = page
     for name in reproduction.REPORT_FIGURES:
-        assert (root / "docs" / f"reproduction-{name}.png").is_file(), name
+        assert_figure(root / "docs" / f"reproduction-{name}.png")
         assert f"](docs/reproduction-{name}.png)" in text
 
 

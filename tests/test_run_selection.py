@@ -15,6 +15,7 @@ from slackrl import results
 from slackrl.cli import app
 from slackrl.report import data as rdata
 from slackrl.store.selection import Definition, Selection
+from tests.helpers import assert_figure
 
 runner = CliRunner()
 TOML = """
@@ -92,7 +93,7 @@ def test_report_command_notes_superseded_runs_and_shows_the_hash(study, tmp_path
     assert f"Config {digest} (as experiments.toml defines it now): 1 run." in page
     assert page.count(f"<td class=\"text\">{digest}</td>") == 1  # the Runs table's config column
     # the x axis follows the steps budget; the curves end at run 1's last step (not the smoke run's 200)
-    assert (out / "fig2_returns.png").is_file()
+    assert_figure(out / "fig2_returns.png")
 
 
 def test_config_hash_and_all_configs_choose_otherwise(study, tmp_path):

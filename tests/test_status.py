@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 
 from slackrl.cli import app
 from slackrl.status import run_progress
-from tests.test_cli import TINY
+from tests.helpers import TINY
 
 
 def test_queued_runs_and_their_eta(tmp_path):
