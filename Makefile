@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: install demo test test-fast reproduce bench bench-precision bench-impedance clean-results
+.PHONY: install demo lint test test-fast reproduce bench bench-precision bench-impedance clean-results
 
 install: $(STAMP) ## create .venv (if missing) and install slackrl with its dev extras (torch pinned by constraints.txt)
 
@@ -25,7 +25,11 @@ demo: install ## train, test and report the 'demo' experiment (minutes on 2 CPU 
 	$(BIN)/slackrl eval --experiment demo --perturb
 	$(BIN)/slackrl report --experiment demo
 
-test: install ## run the test suite
+lint: install ## ruff (lint and import order) and mypy (strict on algo/, store/ and the record types)
+	$(BIN)/ruff check slackrl tests benchmarks
+	$(BIN)/mypy
+
+test: lint ## lint, then run the test suite
 	$(BIN)/python -m pytest -q
 
 test-fast: install ## the suite without the tests marked slow (under 2 minutes on 2 cores)

@@ -12,7 +12,6 @@ from typing import Callable, List, Optional
 
 import typer
 from rich.console import Console
-from typer._click import exceptions as click_exceptions
 from typer.core import TyperCommand, TyperGroup, TyperOption
 
 from slackrl import __version__
@@ -58,7 +57,7 @@ class Group(TyperGroup):
             return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
         try:
             code = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
-        except click_exceptions.ClickException as exc:  # a usage error: unknown flag, bad value, missing option
+        except typer.TyperException as exc:  # a usage error: unknown flag, bad value, missing option
             where = f" (see '{exc.ctx.command_path} --help')" if getattr(exc, "ctx", None) is not None else ""
             err_console.print(f"[bold red]error:[/] {exc.format_message()}{where}", highlight=False, soft_wrap=True)
             sys.exit(exc.exit_code)
@@ -406,7 +405,8 @@ def export(
     all_configs: bool = ALL_CONFIGS_OPTION,
 ) -> None:
     """Export the runs a report shows (or --all-configs) for pandas, Arrow or TensorBoard."""
-    from slackrl.export import default_export_dir, export as export_experiment
+    from slackrl.export import default_export_dir
+    from slackrl.export import export as export_experiment
 
     def body() -> None:
         name, selection = selection_for(db, experiment, config, config_hash, all_configs)
@@ -504,8 +504,8 @@ def delete(
 
 def _render(db: str, run_id: Optional[int], out: Path) -> int:
     from slackrl.conditions import BASELINE_METHOD
-    from slackrl.store import results
     from slackrl.evaluation.render import render_policy
+    from slackrl.store import results
 
     if run_id is None:
         raise ConfigError("--render needs --run RUN_ID")

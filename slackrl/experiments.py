@@ -14,9 +14,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, NamedTuple, Sequence
 
-from slackrl.config import (METHODS, Budget, SQUASHES, TrainConfig, build_config, check_choice, default_perturb_p,
-                            parse_set_option, resolve_task_name)
 from slackrl.conditions import BASELINE_METHOD
+from slackrl.config import (
+    METHODS,
+    SQUASHES,
+    Budget,
+    TrainConfig,
+    build_config,
+    check_choice,
+    default_perturb_p,
+    parse_set_option,
+    resolve_task_name,
+)
 from slackrl.errors import ConfigError, did_you_mean
 
 

@@ -6,8 +6,8 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from slackrl.records import EpisodeEnded, RunFinished, RunRecord, RunStarted
-from slackrl.sweep.scheduler import SweepSummary
 from slackrl.store.writer import RunRow
+from slackrl.sweep.scheduler import SweepSummary
 
 
 class SweepProgress:

@@ -127,7 +127,7 @@ class TestSetDone:
     """The test: 'deterministic', 'perturbed' or a task's named condition."""
     p: float
     amplitude: float
-    rows: Sequence[tuple] = ()
+    rows: Sequence[tuple[Any, ...]] = ()
     """(episode_return, length, action_norm[, log_pi[, entropy]]) per episode."""
     perturb_squash: str = ""
     metrics: Sequence[Mapping[str, float]] = ()

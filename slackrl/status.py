@@ -3,15 +3,14 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
+from typing import Mapping
 
 import pandas as pd
 from rich.table import Table
 
-from pathlib import Path
-from typing import Mapping
-
-from slackrl.store import results
 from slackrl.errors import SlackrlError
+from slackrl.store import results
 from slackrl.store.selection import IMPORTED, Definition, Selection, choose
 
 STATUSES = ("pending", "queued", "running", "interrupted", "finished", "failed")

@@ -15,7 +15,6 @@ import numpy as np
 
 from slackrl.errors import ConfigError
 
-
 NoiseMap = Callable[[np.ndarray], np.ndarray]
 """Maps Gaussian noise onto (−1, 1)."""
 NOISE_MAPS = ("tanh", "squareplus")

@@ -9,6 +9,7 @@ import torch
 from slackrl.algo.targets.catsoft import ATSoftTarget
 from slackrl.algo.targets.polyak import PolyakTarget
 
+
 @pytest.mark.parametrize("lam", [0.0, 1.0, 0.5])
 def test_one_update_matches_the_hand_computed_step(lam: float) -> None:
     """θ = (1, −2, 0.5), θ̄ = (0, −1, 0.5), σ² = 1, ν = k + ε = 1.1, τ = ε = 0.1, worked out by hand:

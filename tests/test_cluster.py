@@ -8,7 +8,6 @@ from __future__ import annotations
 import dataclasses
 import os
 import socket
-import sqlite3
 import subprocess
 import time
 from pathlib import Path
@@ -24,8 +23,7 @@ from slackrl.errors import ConfigError, SlackrlError
 from slackrl.experiments import Budget, Experiment
 from slackrl.records import CheckpointSaved, EpisodeEnded, ListSink, RunFailed, RunFinished, RunStarted
 from slackrl.storage import check_storage_folder, place_marker
-from slackrl.store import StoreWriter, connect
-from slackrl.store import filesystem
+from slackrl.store import StoreWriter, connect, filesystem
 from slackrl.store.heartbeat import Heartbeat, beat
 from slackrl.sweep.executors import connect_backend
 from slackrl.train.checkpoint import load_checkpoint

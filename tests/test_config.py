@@ -7,8 +7,8 @@ import textwrap
 import pytest
 
 from slackrl.config import TASK_ALIASES, TrainConfig, build_config, parse_set_option
-from slackrl.experiments import Budget, get_experiment, load_experiments
 from slackrl.errors import ConfigError
+from slackrl.experiments import Budget, get_experiment, load_experiments
 
 VALID = """
 [experiments.small]

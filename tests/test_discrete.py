@@ -13,8 +13,14 @@ import torch
 from typer.testing import CliRunner
 
 from slackrl.algo.buffer import Batch
-from slackrl.algo.discrete import (CategoricalActor, DiscreteLearner, actor_loss, expected_log_pi, sample_categorical,
-                                   soft_value)
+from slackrl.algo.discrete import (
+    CategoricalActor,
+    DiscreteLearner,
+    actor_loss,
+    expected_log_pi,
+    sample_categorical,
+    soft_value,
+)
 from slackrl.algo.temperature import check_delta_bar, delta_bar
 from slackrl.cli import app
 from slackrl.config import build_config
@@ -125,8 +131,8 @@ def test_every_target_rule_updates_the_q_of_all_actions_per_member(rule):
     config = build_config("sb3", {"hidden": [16], "batch_size": 16, "target_update": rule, "tau": 0.5})
     group, group_hist = run_updates(config, [31, 32], ["slack", "sac"], 4, discrete=True)
     lone, lone_hist = run_updates(config, [32], ["sac"], 4, discrete=True)
-    for g, l in zip(group_hist, lone_hist):
-        torch.testing.assert_close(g.critic_loss[1], l.critic_loss[0], rtol=1e-4, atol=1e-5)
+    for g, alone in zip(group_hist, lone_hist):
+        torch.testing.assert_close(g.critic_loss[1], alone.critic_loss[0], rtol=1e-4, atol=1e-5)
     for key, value in lone.critic_target.state_dict().items():
         torch.testing.assert_close(group.critic_target.state_dict()[key][1], value[0], rtol=1e-4, atol=1e-5)
     fresh = DiscreteLearner(config, OBS, N_ACTIONS, [32], ["sac"])  # the same initial weights, never updated

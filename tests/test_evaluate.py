@@ -3,22 +3,21 @@ rows per test set."""
 
 from __future__ import annotations
 
-import numpy as np
-import pytest
-
 import math
 
 import gymnasium as gym
+import numpy as np
+import pytest
 import torch
 
-from slackrl.wrappers import PerturbAction, noise_map
+from slackrl import results
 from slackrl.errors import ConfigError
-from slackrl.experiments import Budget, Experiment
 from slackrl.evaluation.driver import run_eval
 from slackrl.evaluation.episodes import episode_seed, evaluate_policy, perturb, policy_act, run_episode
-from slackrl.train.policy import load_policy
+from slackrl.experiments import Budget, Experiment
 from slackrl.sweep.scheduler import SweepOptions, run_experiment
-from slackrl import results
+from slackrl.train.policy import load_policy
+from slackrl.wrappers import PerturbAction, noise_map
 from tests.helpers import assert_drawn, gif_frames
 
 

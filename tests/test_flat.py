@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import torch
 
-from slackrl.algo.optim.adaterm import AdaTerm
 from slackrl.algo.optim import flat
+from slackrl.algo.optim.adaterm import AdaTerm
 from slackrl.algo.targets.tsoft import TSoftTarget
 
 SHAPES = [(3, 2, 5, 7), (3, 2, 1, 7), (3,), (3, 4, 6), (3, 2, 9, 7)]

@@ -11,7 +11,13 @@ import pytest
 
 from slackrl.tasks.arm import ArmKinematics, GasSpring, load_model
 from slackrl.tasks.impedance import (
-    GAS_SPRING_OFFSET, KD_INIT, KP_INIT, OBS_LAYOUT, VariableImpedanceEnv, apply_action, reward,
+    GAS_SPRING_OFFSET,
+    KD_INIT,
+    KP_INIT,
+    OBS_LAYOUT,
+    VariableImpedanceEnv,
+    apply_action,
+    reward,
 )
 from slackrl.tasks.trajectory import AMPLITUDE_XY, AMPLITUDE_Z, OMEGA, ScriptedHuman, SineTrajectory
 from tests.helpers import assert_drawn, gif_frames

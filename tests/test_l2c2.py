@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from slackrl.algo.discrete import DiscreteLearner
 from slackrl.algo.buffer import Batch
+from slackrl.algo.discrete import DiscreteLearner
 from slackrl.algo.l2c2 import L2C2, categorical_kl, gaussian_kl
 from slackrl.algo.nets import member_generators
 from slackrl.config import build_config
@@ -144,9 +144,9 @@ def test_learner_with_l2c2_and_cat_soft_keeps_members_independent(discrete: bool
     seeds, methods = [21, 22, 23], ["slack", "sac", "slack"]
     group, group_hist = run_updates(config, seeds, methods, 15, discrete)
     lone, lone_hist = run_updates(config, [seeds[2]], [methods[2]], 15, discrete)
-    for g, l in zip(group_hist, lone_hist):
+    for g, alone in zip(group_hist, lone_hist):
         for name in ("critic_loss", "actor_loss"):
-            torch.testing.assert_close(getattr(g, name)[2], getattr(l, name)[0], rtol=1e-4, atol=1e-5)
+            torch.testing.assert_close(getattr(g, name)[2], getattr(alone, name)[0], rtol=1e-4, atol=1e-5)
     for key, value in lone.critic_target.state_dict().items():
         torch.testing.assert_close(group.critic_target.state_dict()[key][2], value[0], rtol=1e-4, atol=1e-5)
     # the penalty is really there: the same updates without L2C2 give other losses

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from slackrl.config import build_config
-from slackrl.experiments import Budget
 from slackrl.evaluation.episodes import evaluate_policy
-from slackrl.train.policy import load_policy_bytes
+from slackrl.experiments import Budget
 from slackrl.records import ListSink, RunFailed, RunFinished
+from slackrl.train.policy import load_policy_bytes
 from slackrl.train.trainer import GroupSpec, MemberSpec, train_group
 
 

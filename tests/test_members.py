@@ -3,19 +3,18 @@ records."""
 
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
 import torch
 
 from slackrl.algo.buffer import ReplayBuffer
+from slackrl.algo.learner import Learner
 from slackrl.config import build_config
 from slackrl.experiments import Budget
-from slackrl.algo.discrete import DiscreteLearner
-from slackrl.algo.learner import Learner
 from slackrl.records import EpisodeEnded, ListSink
 from slackrl.train.trainer import GroupSpec, MemberSpec, train_group
 from tests.helpers import ACT, OBS, fill_buffer, run_updates
+
 
 @pytest.mark.parametrize("optimizer, discrete", [("adam", False), ("adaterm", False), ("adam", True)])
 def test_member_in_group_of_four_equals_lone_run(optimizer, discrete):
@@ -24,9 +23,9 @@ def test_member_in_group_of_four_equals_lone_run(optimizer, discrete):
     group, group_hist = run_updates(config, seeds, methods, 50, discrete)
     for slot in (1, 3):  # a slack member and a SAC member, each against its lone run
         lone, lone_hist = run_updates(config, [seeds[slot]], [methods[slot]], 50, discrete)
-        for step, (g, l) in enumerate(zip(group_hist, lone_hist)):
+        for step, (g, alone) in enumerate(zip(group_hist, lone_hist)):
             for name in ("critic_loss", "actor_loss", "alpha_loss"):
-                torch.testing.assert_close(getattr(g, name)[slot], getattr(l, name)[0], rtol=1e-4, atol=1e-5,
+                torch.testing.assert_close(getattr(g, name)[slot], getattr(alone, name)[0], rtol=1e-4, atol=1e-5,
                                            msg=lambda m: f"{name} at update {step}: {m}")
         for module in ("actor", "critic", "critic_target"):
             g_state, l_state = getattr(group, module).state_dict(), getattr(lone, module).state_dict()

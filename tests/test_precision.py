@@ -10,12 +10,12 @@ import pytest
 import torch
 
 from slackrl.algo.buffer import Batch
-from slackrl.algo.optim.adaterm import AdaTerm
-from slackrl.config import TrainConfig
 from slackrl.algo.learner import Learner
 from slackrl.algo.nets import BatchedLinear, member_generators
 from slackrl.algo.optim.adam import BatchedAdam
+from slackrl.algo.optim.adaterm import AdaTerm
 from slackrl.algo.targets.polyak import PolyakTarget
+from slackrl.config import TrainConfig
 
 BF16 = torch.bfloat16
 

@@ -10,9 +10,9 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from slackrl.experiments import load_experiments
-from slackrl.errors import ConfigError
 from slackrl.algo.temperature import delta_loss
+from slackrl.errors import ConfigError
+from slackrl.experiments import load_experiments
 
 VALID = """[experiments.e]
 tasks = ["Pendulum-v1"]

@@ -7,8 +7,20 @@ import pickle
 
 import pytest
 
-from slackrl.records import (RECORD_TYPES, CheckpointSaved, EpisodeEnded, Record, RunFailed, RunFinished,
-                             RunInterrupted, RunStarted, TestFailed, TestSetDone, from_wire, to_wire)
+from slackrl.records import (
+    RECORD_TYPES,
+    CheckpointSaved,
+    EpisodeEnded,
+    Record,
+    RunFailed,
+    RunFinished,
+    RunInterrupted,
+    RunStarted,
+    TestFailed,
+    TestSetDone,
+    from_wire,
+    to_wire,
+)
 
 EXAMPLES = [
     RunStarted(3, resumed_from_episode=2, checkpoint="/c/run-3-ep2.pt", env_steps=400, precision="fp32", node="n1"),

@@ -14,12 +14,11 @@ import pandas as pd
 import pytest
 from scipy import ndimage
 
-from slackrl.experiments import Budget, Experiment
 from slackrl.errors import SlackrlError
+from slackrl.experiments import Budget, Experiment
 from slackrl.records import EpisodeEnded, RunFailed, RunFinished, RunStarted, TaskFacts
-from slackrl.report import build_report, default_out_dir, parse_formats
+from slackrl.report import build_report, default_out_dir, parse_formats, tables
 from slackrl.report import data as rdata
-from slackrl.report import tables
 from slackrl.report.style import METHOD_COLORS
 from slackrl.store import StoreWriter, connect
 from tests.helpers import decode_png

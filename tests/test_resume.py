@@ -8,6 +8,7 @@ driver alone (what an OOM killer or a lost node does) and still clean up any wor
 from __future__ import annotations
 
 import contextlib
+import datetime as dt
 import os
 import random
 import signal
@@ -16,7 +17,6 @@ import subprocess
 import sys
 import threading
 import time
-import datetime as dt
 from pathlib import Path
 
 import numpy as np
@@ -26,9 +26,9 @@ from typer.testing import CliRunner
 from slackrl.cli import app
 from slackrl.experiments import Budget, Experiment
 from slackrl.records import CheckpointSaved, EpisodeEnded, Record, RunFinished, RunRecord, RunStarted
+from slackrl.store import StoreWriter, connect
 from slackrl.store.heartbeat import owner_alive
 from slackrl.sweep.scheduler import SweepOptions, plan_groups, run_experiment
-from slackrl.store import StoreWriter, connect
 from slackrl.train.trainer import train_group
 from tests.dbcheck import check_db, integrity, read_episodes, read_runs
 from tests.processes import session_processes

@@ -8,8 +8,8 @@ import sqlite3
 import pytest
 
 from slackrl import results
-from slackrl.experiments import Budget, Experiment
 from slackrl.errors import ConfigError, StoreError
+from slackrl.experiments import Budget, Experiment
 from slackrl.records import CheckpointSaved, EpisodeEnded, RunFailed, RunFinished, RunStarted
 from slackrl.store import StoreWriter, atomic, connect
 from slackrl.store.db import migrate

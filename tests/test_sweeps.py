@@ -12,8 +12,8 @@ import pytest
 from slackrl.config import TrainConfig, build_config
 from slackrl.experiments import Budget, Experiment, RunSpec, TaskSettings, config_hash, load_experiments
 from slackrl.records import CheckpointSaved, EpisodeEnded, RunFinished, RunRecord
-from slackrl.sweep.scheduler import SweepOptions, plan_groups, run_experiment, split_evenly
 from slackrl.store.writer import RunRow
+from slackrl.sweep.scheduler import SweepOptions, plan_groups, run_experiment, split_evenly
 from tests.dbcheck import assert_contiguous, assert_no_duplicates, integrity, read_episodes, read_runs
 
 TINY = {"hidden": [32, 32], "batch_size": 32, "learning_starts": 50, "checkpoint_every": 1}

@@ -8,7 +8,7 @@ keeps truncated episodes' bootstrap targets exact). So next_obs is never stored;
 
 from __future__ import annotations
 
-from typing import NamedTuple, Sequence
+from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 import torch
@@ -63,7 +63,7 @@ class ReplayBuffer:
     @property
     def size(self) -> np.ndarray:
         """Stored transitions per member."""
-        return self.valid.sum(axis=1)
+        return np.asarray(self.valid.sum(axis=1))
 
     def _write_rows(self, members: np.ndarray, rows: np.ndarray, obs: np.ndarray) -> None:
         """Observation rows; a row overwritten no longer starts a transition."""
@@ -90,7 +90,10 @@ class ReplayBuffer:
         nxt = (rows + 1) % self.slots
         self._write_rows(members, nxt, next_obs)
         r, c = torch.as_tensor(members, device=self.device), torch.as_tensor(rows, device=self.device)
-        as_t = lambda x: torch.as_tensor(np.asarray(x, dtype=np.float32), device=self.device)  # noqa: E731
+
+        def as_t(x: np.ndarray) -> torch.Tensor:
+            return torch.as_tensor(np.asarray(x, dtype=np.float32), device=self.device)
+
         self.act[r, c] = as_t(act)
         self.rew[r, c] = as_t(rew)
         self.term[r, c] = as_t(term)
@@ -103,10 +106,10 @@ class ReplayBuffer:
         """A minibatch (M, B, ·); indices of member m come from rngs[m], drawn only where active[m]."""
         idx = np.zeros((self.members, batch_size), dtype=np.int64)
         for m in np.flatnonzero(active):
-            idx[m] = self._draw(m, batch_size, rngs[m])
+            idx[m] = self._draw(int(m), batch_size, rngs[int(m)])
         return self._gather(self._rows[:, None], torch.as_tensor(idx, device=self.device))
 
-    def _gather(self, members, rows: torch.Tensor) -> Batch:
+    def _gather(self, members: torch.Tensor | int, rows: torch.Tensor) -> Batch:
         """The transitions starting at ``rows`` of ``members`` (any indices torch broadcasts); s' is the next row."""
         return Batch(
             obs=self.obs[members, rows],
@@ -132,7 +135,7 @@ class ReplayBuffer:
         """Member m's stored transitions with s' spelled out, in row order (for tests and inspection)."""
         return self._gather(m, torch.as_tensor(np.flatnonzero(self.valid[m]), device=self.device))
 
-    def member_state(self, m: int) -> dict:
+    def member_state(self, m: int) -> dict[str, Any]:
         """Member m's written rows and ring state (for checkpoints)."""
         n = int(self.filled[m])
         return {
@@ -142,7 +145,7 @@ class ReplayBuffer:
             "open": bool(self.open[m]), "slots": self.slots,
         }
 
-    def load_member_state(self, m: int, state: dict) -> None:
+    def load_member_state(self, m: int, state: dict[str, Any]) -> None:
         """Restore member m from :meth:`member_state` output; the next add starts a new episode."""
         if state.get("slots") != self.slots:
             raise SlackrlError(f"checkpoint replay buffer has {state.get('slots')} rows, this run's has {self.slots} "

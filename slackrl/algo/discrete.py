@@ -33,7 +33,7 @@ Shapes: M members, B batch, |A| actions. A stored action is its index, one float
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 import torch
@@ -42,6 +42,7 @@ from torch import nn
 from slackrl.algo.buffer import Batch
 from slackrl.algo.learner import Learner, UpdateStats, td_target
 from slackrl.algo.nets import BatchedMLP, member_draws
+from slackrl.algo.squash import Squash
 
 
 def expected_log_pi(log_probs: torch.Tensor) -> torch.Tensor:
@@ -91,7 +92,8 @@ class CategoricalActor(nn.Module):
 
     def deterministic(self, obs: torch.Tensor) -> torch.Tensor:
         """The test action argmax_a π(a|s), (M, B)."""
-        return self.net(obs.unsqueeze(1)).squeeze(1).float().argmax(-1)
+        logits: torch.Tensor = self.net(obs.unsqueeze(1))
+        return logits.squeeze(1).float().argmax(-1)
 
 
 class TwinQCritic(nn.Module):
@@ -105,7 +107,8 @@ class TwinQCritic(nn.Module):
         self.net.reset_parameters(gens)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.net(obs.unsqueeze(1).expand(-1, 2, -1, -1)).float()
+        q: torch.Tensor = self.net(obs.unsqueeze(1).expand(-1, 2, -1, -1))
+        return q.float()
 
 
 class DiscreteLearner(Learner):
@@ -114,7 +117,7 @@ class DiscreteLearner(Learner):
 
     discrete = True
 
-    def _networks(self, obs_dim: int, act_dim: int, squash) -> tuple[nn.Module, nn.Module, nn.Module]:
+    def _networks(self, obs_dim: int, act_dim: int, squash: Squash) -> tuple[Any, Any, Any]:
         """The categorical actor and the twin Q(s, ·) critics with their target copy (``squash`` is Δ's only)."""
         cfg, M = self.config, self.members
         return (CategoricalActor(M, obs_dim, act_dim, cfg.hidden, cfg.norm),

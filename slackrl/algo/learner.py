@@ -6,22 +6,21 @@ then summed over the active members, so each member's gradient equals the gradie
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple, Sequence
+from typing import Any, Callable, Iterable, NamedTuple, Sequence
 
 import numpy as np
 import torch
-from torch import nn
 
-from slackrl.config import TrainConfig
 from slackrl.algo.buffer import Batch
 from slackrl.algo.l2c2 import L2C2
 from slackrl.algo.nets import Actor, TwinCritic, member_draws, member_generators, set_compute_dtype
-from slackrl.algo.optim.base import BatchedOptimizer
 from slackrl.algo.optim.adam import BatchedAdam
+from slackrl.algo.optim.base import BatchedOptimizer
 from slackrl.algo.precision import resolve_precision
-from slackrl.algo.squash import make_squash
+from slackrl.algo.squash import Squash, make_squash
 from slackrl.algo.targets.polyak import PolyakTarget, TargetUpdate
 from slackrl.algo.temperature import AutoTemperature, SlackTemperature, TemperatureLosses
+from slackrl.config import TrainConfig
 
 # Independent random streams per member (each network's init, rollout noise, update noise, replay indices).
 STREAM_ACTOR, STREAM_CRITIC, STREAM_DELTA, STREAM_ROLLOUT, STREAM_UPDATE = range(5)
@@ -41,7 +40,7 @@ class UpdateStats(NamedTuple):
 
 
 
-def make_optimizer(kind: str, params, lr: float) -> BatchedOptimizer:
+def make_optimizer(kind: str, params: Iterable[torch.Tensor], lr: float) -> BatchedOptimizer:
     """The member-batched optimiser named by TrainConfig.optimizer."""
     params = list(params)
     if kind == "adam":
@@ -53,7 +52,7 @@ def make_optimizer(kind: str, params, lr: float) -> BatchedOptimizer:
     raise ValueError(f"unknown optimizer {kind!r}")
 
 
-def make_target_update(config: TrainConfig, online, target) -> TargetUpdate:
+def make_target_update(config: TrainConfig, online: list[torch.Tensor], target: list[torch.Tensor]) -> TargetUpdate:
     """The target-network update named by TrainConfig.target_update."""
     if config.target_update == "polyak":
         return PolyakTarget(online, target, config.tau)
@@ -138,8 +137,9 @@ class Learner:
         self.replay_rngs = [np.random.default_rng([int(s), STREAM_UPDATE]) for s in seeds]
         self.uniform_rngs = [np.random.default_rng([int(s), STREAM_ROLLOUT]) for s in seeds]
 
-    def _networks(self, obs_dim: int, act_dim: int, squash) -> tuple[nn.Module, nn.Module, nn.Module]:
-        """Actor, critics and their target copy (untrained): the squashed Gaussian and Q(s, a)."""
+    def _networks(self, obs_dim: int, act_dim: int, squash: Squash) -> tuple[Any, Any, Any]:
+        """Actor, critics and their target copy (untrained): the squashed Gaussian and Q(s, a) (Any: the discrete
+        learner's are other modules with the same methods)."""
         cfg, M = self.config, self.members
         return (Actor(M, obs_dim, act_dim, cfg.hidden, cfg.norm, squash, cfg.log_std_min, cfg.log_std_max),
                 TwinCritic(M, obs_dim, act_dim, cfg.hidden, cfg.norm), TwinCritic(M, obs_dim, act_dim, cfg.hidden, cfg.norm))
@@ -230,12 +230,13 @@ class Learner:
         """One optimiser step on ``loss`` (summed over the active members), its gradient into ``inputs`` only when
         given."""
         optimizer.zero_grad(set_to_none=True)
-        loss.backward(inputs=inputs)
+        loss.backward(inputs=inputs)  # type: ignore[no-untyped-call]  # torch leaves Tensor.backward untyped
         optimizer.step(active=step_mask)
 
     def _l2c2_neighbours(self, active: np.ndarray, obs: torch.Tensor,
                          next_obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """L2C2's weights λ(u) (M, B) and neighbours s̄ = s + (s' − s) ⊙ u of the batch, u from the update streams."""
+        assert self.l2c2 is not None  # called only with L2C2 on
         u = self.l2c2.draw(self.update_gens, active, obs.shape[1], self.obs_dim, self.device)
         return self.l2c2.weight(u), self.l2c2.neighbours(obs, next_obs, u)
 

@@ -9,7 +9,7 @@ depend on which group it trains in.
 from __future__ import annotations
 
 import math
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import torch
@@ -35,7 +35,7 @@ def member_draws(gens: Sequence[torch.Generator], active: np.ndarray, shape: tup
         return torch.stack([draw(g) for g in gens]).to(device)
     out = torch.zeros(len(gens), *shape, device=device)
     for m in np.flatnonzero(active):
-        out[m] = draw(gens[m]).to(device)
+        out[m] = draw(gens[int(m)]).to(device)
     return out
 
 
@@ -44,12 +44,12 @@ class _UseLowPrecisionCopy(torch.autograd.Function):
     (what autocast's cast does, without casting the weight again on every forward pass)."""
 
     @staticmethod
-    def forward(ctx, weight: torch.Tensor, copy: torch.Tensor) -> torch.Tensor:
+    def forward(ctx: Any, weight: torch.Tensor, copy: torch.Tensor) -> torch.Tensor:
         ctx.dtype = weight.dtype
         return copy.view_as(copy)
 
     @staticmethod
-    def backward(ctx, grad: torch.Tensor):
+    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor, None]:
         return grad.to(ctx.dtype), None
 
 
@@ -69,7 +69,7 @@ class BatchedLinear(nn.Module):
         self.weight = nn.Parameter(torch.empty(members, copies, fan_in, fan_out))
         self.bias = nn.Parameter(torch.empty(members, copies, 1, fan_out))
         self.compute_dtype = torch.float32
-        self._copies: tuple[tuple, torch.Tensor, torch.Tensor] | None = None
+        self._copies: tuple[tuple[Any, ...], torch.Tensor, torch.Tensor] | None = None
 
     @torch.no_grad()
     def reset_parameters(self, gens: Sequence[torch.Generator]) -> None:
@@ -90,7 +90,8 @@ class BatchedLinear(nn.Module):
             self._copies = (key, self.weight.detach().to(dtype), self.bias.detach().to(dtype))
         _, weight, bias = self._copies
         if torch.is_grad_enabled() and self.weight.requires_grad:
-            return _UseLowPrecisionCopy.apply(self.weight, weight), _UseLowPrecisionCopy.apply(self.bias, bias)
+            return (_UseLowPrecisionCopy.apply(self.weight, weight),  # type: ignore[no-untyped-call]
+                    _UseLowPrecisionCopy.apply(self.bias, bias))  # type: ignore[no-untyped-call]
         return weight, bias
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -128,13 +129,13 @@ class _RMSNormCPU(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, x: torch.Tensor, eps: float) -> torch.Tensor:  # type: ignore[override]
+    def forward(ctx: Any, x: torch.Tensor, eps: float) -> torch.Tensor:
         rstd = _inverse_rms(x, eps)
         ctx.save_for_backward(x, rstd)
         return x * rstd
 
     @staticmethod
-    def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor, None]:  # type: ignore[override]
+    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor, None]:
         x, rstd = ctx.saved_tensors
         coef = _rstd_slope(torch.linalg.vecdot(grad, x, dim=-1).unsqueeze(-1), rstd, x.shape[-1])
         return torch.addcmul(grad * rstd, x, coef), None
@@ -149,14 +150,14 @@ class _RMSNormReLUCPU(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, x: torch.Tensor, gain: torch.Tensor, eps: float) -> torch.Tensor:  # type: ignore[override]
+    def forward(ctx: Any, x: torch.Tensor, gain: torch.Tensor, eps: float) -> torch.Tensor:
         rstd = _inverse_rms(x, eps)
         h = torch.mul(x, rstd).mul_(gain).relu_()
         ctx.save_for_backward(x, rstd, gain, h)
         return h
 
     @staticmethod
-    def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, None]:  # type: ignore[override]
+    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, None]:
         x, rstd, gain, h = ctx.saved_tensors
         gy = torch.ops.aten.threshold_backward(grad, h, 0.0)  # ReLU's own backward: grad where h > 0
         t = gy * x
@@ -168,7 +169,8 @@ class _RMSNormReLUCPU(torch.autograd.Function):
 def rms_normalise(x: torch.Tensor, eps: float) -> torch.Tensor:
     """x · rsqrt(mean(x²) + eps) over the last axis, without a gain (differentiable)."""
     if x.device.type == "cpu":
-        return _RMSNormCPU.apply(x, eps)
+        out: torch.Tensor = _RMSNormCPU.apply(x, eps)  # type: ignore[no-untyped-call]
+        return out
     return torch.nn.functional.rms_norm(x, x.shape[-1:], eps=eps)  # CUDA has a fused backward of its own
 
 
@@ -189,7 +191,9 @@ class BatchedRMSNorm(nn.Module):
         """relu(self(x)), as float32; on a CPU one fused function, bf16 activations upcast first (so x̂ ⊙ gain is
         not rounded to bf16 on the way: the next layer rounds its input once)."""
         if x.device.type == "cpu" and x.dtype in (torch.float32, torch.bfloat16) and self.weight.dtype == torch.float32:
-            return _RMSNormReLUCPU.apply(x.float(), self.weight.view(x.shape[0], 1, -1), self.eps)
+            out: torch.Tensor = _RMSNormReLUCPU.apply(  # type: ignore[no-untyped-call]
+                x.float(), self.weight.view(x.shape[0], 1, -1), self.eps)
+            return out
         return torch.relu_(self(x))
 
 
@@ -246,7 +250,8 @@ class BatchedMLP(nn.Module):
         h = x.reshape(m * c, batch, x.shape[-1])
         for layer, norm in zip(self.hidden, self.norms):
             h = normalised_relu(norm, layer(h))
-        return self.out(h).view(m, c, batch, -1)
+        out: torch.Tensor = self.out(h)
+        return out.view(m, c, batch, -1)
 
 
 class Actor(nn.Module):
@@ -306,7 +311,8 @@ class TwinCritic(nn.Module):
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         x = torch.cat([obs, act], dim=-1).unsqueeze(1).expand(-1, 2, -1, -1)
-        return self.net(x).squeeze(-1).float()
+        q: torch.Tensor = self.net(x)
+        return q.squeeze(-1).float()
 
 
 class DeltaNet(nn.Module):

@@ -128,6 +128,9 @@ class SlackTemperature(AutoTemperature):
     ``discrete``: |A| counts actions and Δ̄ = ln |A| − H*; ``losses`` then takes the exact Σ_a π ln π per state.
     """
 
+    delta_bar: torch.Tensor
+    uses_slack: torch.Tensor
+
     def __init__(
         self,
         members: int,

@@ -12,16 +12,15 @@ import pandas as pd
 
 from slackrl.conditions import BASELINE_METHOD, TestCondition, check_conditions
 from slackrl.config import SQUASHES, check_choice
-from slackrl.store import results
 from slackrl.errors import ConfigError, DatabasePathError, SlackrlError
 from slackrl.evaluation.episodes import EvalRequest, batch_requests
-from slackrl.store.filesystem import check_local_database
-from slackrl.sweep.executors import connect_backend, make_executor
 from slackrl.experiments import baseline_config, config_hash
 from slackrl.records import RunFailed, RunRecord, TaskFacts, TestFailed, TestSetDone
-from slackrl.train.envs import task_conditions
+from slackrl.store import StoreWriter, connect, results
+from slackrl.store.filesystem import check_local_database
+from slackrl.sweep.executors import connect_backend, make_executor
 from slackrl.train.devices import default_workers, resolve_device
-from slackrl.store import StoreWriter, connect
+from slackrl.train.envs import task_conditions
 
 
 @dataclass

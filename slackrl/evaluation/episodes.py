@@ -22,16 +22,15 @@ import threading
 from dataclasses import dataclass
 from typing import Any, Callable, NamedTuple, Sequence
 
+import gymnasium as gym
 import numpy as np
 import torch
 
-import gymnasium as gym
-
 from slackrl.algo.discrete import expected_log_pi
-from slackrl.train.envs import action_norm, env_action, make_env, task_info, task_metrics, task_trace_signals
 from slackrl.errors import ConfigError, SlackrlError
-from slackrl.train.policy import Policy, load_policy, load_policy_bytes
 from slackrl.records import Sink, TestFailed, TestSetDone
+from slackrl.train.envs import action_norm, env_action, make_env, task_info, task_metrics, task_trace_signals
+from slackrl.train.policy import Policy, load_policy, load_policy_bytes
 from slackrl.wrappers import PerturbAction, PerturbDiscreteAction, perturb, perturb_discrete  # noqa: F401 - the rules, re-exported
 
 KIND_STREAM = {"deterministic": 0, "perturbed": 1}

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
-from slackrl.train.envs import make_env, rescale_action
 from slackrl.errors import ConfigError, SlackrlError
 from slackrl.evaluation.episodes import episode_seed
+from slackrl.train.envs import make_env, rescale_action
 from slackrl.train.policy import load_policy
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # classic-control rendering without a display

@@ -9,20 +9,20 @@ from __future__ import annotations
 
 import json
 import re
-from html import escape
 from dataclasses import dataclass, field
+from html import escape
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
 from slackrl.errors import ConfigError, SlackrlError
-from slackrl.report import data as rdata
 from slackrl.report import conditions, figures, html, stats, tables
+from slackrl.report import data as rdata
 from slackrl.report.data import ReportData, load
-from slackrl.store.selection import Definition, Selection
 from slackrl.report.stats import DEFAULT_REPS
 from slackrl.report.style import method_label
+from slackrl.store.selection import Definition, Selection
 from slackrl.store.source import Database, is_connection
 
 __all__ = ["FORMATS", "ReportResult", "build_report", "default_out_dir", "default_x", "parse_formats", "load",

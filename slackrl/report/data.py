@@ -11,10 +11,10 @@ import numpy as np
 import pandas as pd
 
 from slackrl.conditions import BASELINE_METHOD
-from slackrl.store.selection import Selection, choose
-from slackrl.store import results
 from slackrl.config import METHODS, TASK_ALIASES, TRAIN_FIELDS, default_target_entropy
 from slackrl.errors import ConfigError, SlackrlError, did_you_mean
+from slackrl.store import results
+from slackrl.store.selection import Selection, choose
 from slackrl.store.source import Database
 
 SIMULATORS = ("MuJoCo", "PyBullet", "MinAtar", "Other")

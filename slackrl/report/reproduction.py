@@ -25,9 +25,8 @@ import scipy.stats
 from slackrl import __version__
 from slackrl.errors import SlackrlError
 from slackrl.experiments import Experiment, load_experiments
-from slackrl.report import build_report, statistic_frames
+from slackrl.report import build_report, statistic_frames, stats, tables
 from slackrl.report import data as rdata
-from slackrl.report import stats, tables
 from slackrl.report.style import method_label
 from slackrl.store import results
 from slackrl.store.source import Database

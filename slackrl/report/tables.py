@@ -11,8 +11,8 @@ import pandas as pd
 
 from slackrl.report import data as rdata
 from slackrl.report import stats
-from slackrl.store import selection
 from slackrl.report.style import method_label
+from slackrl.store import selection
 
 
 @dataclass(frozen=True)

@@ -45,7 +45,7 @@ def schema_version(conn: sqlite3.Connection) -> int:
     has = conn.execute("SELECT 1 FROM sqlite_master WHERE type='table' AND name='schema_migrations'").fetchone()
     if not has:
         return 0
-    return conn.execute("SELECT COALESCE(MAX(version), 0) FROM schema_migrations").fetchone()[0]
+    return int(conn.execute("SELECT COALESCE(MAX(version), 0) FROM schema_migrations").fetchone()[0])
 
 
 def migrate(conn: sqlite3.Connection, label: str) -> None:

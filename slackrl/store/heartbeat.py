@@ -39,11 +39,11 @@ def owner_alive(owner: str | None, heartbeat_at: str | None) -> bool:
     return dt.datetime.now(dt.timezone.utc) - dt.datetime.fromisoformat(heartbeat_at) < STALE_HEARTBEAT
 
 
-def beat(conn, owner: str) -> int:
+def beat(conn: sqlite3.Connection, owner: str) -> int:
     """Stamp every running run of ``owner`` with the current time; how many."""
     with atomic(conn):
-        return conn.execute("UPDATE runs SET heartbeat_at = ? WHERE owner = ? AND status = 'running'",
-                            (now(), owner)).rowcount
+        return int(conn.execute("UPDATE runs SET heartbeat_at = ? WHERE owner = ? AND status = 'running'",
+                                (now(), owner)).rowcount)
 
 
 class Heartbeat:
@@ -71,7 +71,7 @@ class Heartbeat:
             self._thread.start()
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout=30)

@@ -69,11 +69,11 @@ class PrunePlan:
         return ", ".join([count(len(self.runs), "run"), count(len(self.configs), "config"), count(len(self.files), "file")])
 
 
-def _real(path: str | os.PathLike) -> str:
+def _real(path: str | os.PathLike[str]) -> str:
     return os.path.realpath(path)
 
 
-def _file_pattern(prefix: str) -> re.Pattern:
+def _file_pattern(prefix: str) -> re.Pattern[str]:
     """Names of this database's policy and checkpoint files (and their half-written temporaries): run id in group 1."""
     p = re.escape(prefix)
     return re.compile(rf"^(?:{p}run-(\d+)(?:-ep\d+)?\.pt|\.{p}run-(\d+)(?:-ep\d+)?\.pt\.\d+\.tmp)$")

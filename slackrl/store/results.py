@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import sqlite3
 from pathlib import Path
-from typing import Iterable
+from typing import Any, Iterable
 
 import pandas as pd
 
@@ -22,7 +22,7 @@ LATEST_CONFIG = ("SELECT c.config_id FROM experiment_configs c WHERE c.experimen
                  " ORDER BY c.train_order DESC LIMIT 1")
 
 
-def _query(db: str | Path | sqlite3.Connection, sql: str, params: tuple) -> pd.DataFrame:
+def _query(db: str | Path | sqlite3.Connection, sql: str, params: tuple[Any, ...]) -> pd.DataFrame:
     conn = open_existing(db)
     try:
         return pd.read_sql_query(sql, conn, params=params)
@@ -32,7 +32,7 @@ def _query(db: str | Path | sqlite3.Connection, sql: str, params: tuple) -> pd.D
 
 
 def _where(db: str | Path | sqlite3.Connection, experiment: str | None, latest_only: bool,
-           config_hash: str | None, alias: str = "r") -> tuple[str, tuple]:
+           config_hash: str | None, alias: str = "r") -> tuple[str, tuple[Any, ...]]:
     clauses, params = [], []
     if experiment is not None:
         clauses.append(f"{alias}.experiment = ?")
@@ -58,7 +58,7 @@ def resolve_config_hash(db: str | Path | sqlite3.Connection, experiment: str | N
     matches = [h for h in known if h.startswith(prefix.lower())] if prefix else []
     where = f" of experiment '{experiment}'" if experiment else ""
     if len(matches) == 1:
-        return matches[0]
+        return str(matches[0])
     if len(matches) > 1:
         raise ConfigError(f"--config-hash {prefix}: matches {len(matches)} configs{where}; give more digits")
     listing = ", ".join(known) if known else "none"

@@ -15,15 +15,26 @@ import warnings
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
-from typing import Iterable, Mapping, Sequence
+from typing import Any, Iterable, Mapping, Sequence
 
 from slackrl import __version__
 from slackrl.artifacts import owned_by_run, policy_path, run_checkpoints
 from slackrl.atomicfile import write_atomic
 from slackrl.errors import SlackrlWarning
 from slackrl.experiments import Experiment, RunSpec, config_hash
-from slackrl.records import (RECORD_TYPES, CheckpointSaved, EpisodeEnded, RunFailed, RunFinished, RunInterrupted,
-                             RunRecord, RunStarted, TaskFacts, TestFailed, TestSetDone)
+from slackrl.records import (
+    RECORD_TYPES,
+    CheckpointSaved,
+    EpisodeEnded,
+    RunFailed,
+    RunFinished,
+    RunInterrupted,
+    RunRecord,
+    RunStarted,
+    TaskFacts,
+    TestFailed,
+    TestSetDone,
+)
 from slackrl.store.db import atomic, now
 from slackrl.store.heartbeat import owner_alive
 
@@ -83,7 +94,7 @@ def _finite_or_none(value: float | int | None) -> float | int | None:
     return value
 
 
-def _optional_floats(values: Sequence, count: int) -> list[float | None]:
+def _optional_floats(values: Sequence[Any], count: int) -> list[float | None]:
     """``count`` optional columns from the given values: floats, None where absent, None or not finite."""
     padded = [*values, *[None] * count][:count]
     return [None if v is None else _finite_or_none(float(v)) for v in padded]
@@ -176,7 +187,7 @@ class StoreWriter:
                                          " config_hash = ?", (experiment, config_hash)).fetchone()
         return int(config_id)
 
-    def register_imported(self, experiment: str, resolved: Mapping, policy_path: str, facts: TaskFacts) -> int:
+    def register_imported(self, experiment: str, resolved: Mapping[str, Any], policy_path: str, facts: TaskFacts) -> int:
         """Store a model trained elsewhere (an SB3 baseline) as a finished run of ``experiment`` with origin
         'imported', belonging to no config; ``resolved`` holds task, method, seed and where it came from. Return
         its run id (the same one when the same model is imported again)."""
@@ -188,7 +199,7 @@ class StoreWriter:
                 " (?, '', ?, ?, ?)", (experiment, json.dumps({"name": experiment, "tasks": [resolved["task"]]}), stamp, stamp))
             return self._finished_run(experiment, resolved, digest, facts, policy_path, "imported")
 
-    def register_baseline(self, experiment: str, resolved: Mapping, facts: TaskFacts | None,
+    def register_baseline(self, experiment: str, resolved: Mapping[str, Any], facts: TaskFacts | None,
                           alongside: Iterable[int] = ()) -> int:
         """The finished run that holds a baseline condition's tests for one seed of a task (method 'fixed':
         nothing trains, no policy), ``resolved`` its config (:func:`slackrl.experiments.baseline_config`); found
@@ -201,7 +212,7 @@ class StoreWriter:
                 " experiment_config_runs WHERE run_id = ?", [(run_id, int(other)) for other in alongside])
         return run_id
 
-    def _finished_run(self, experiment: str, resolved: Mapping, digest: str, facts: TaskFacts | None,
+    def _finished_run(self, experiment: str, resolved: Mapping[str, Any], digest: str, facts: TaskFacts | None,
                       policy: str | None, origin: str) -> int:
         """Insert a run that is finished when registered (unless it is known already); its id."""
         stamp = now()
@@ -283,7 +294,7 @@ class StoreWriter:
         ).fetchone()
         return row is not None
 
-    def add_test_set(self, run_id: int, kind: str, p: float, amplitude: float, rows: Sequence[tuple],
+    def add_test_set(self, run_id: int, kind: str, p: float, amplitude: float, rows: Sequence[tuple[Any, ...]],
                      perturb_squash: str = "", metrics: Sequence[Mapping[str, float]] = (),
                      traces: Mapping[int, Mapping[str, Sequence[float]]] | None = None) -> int:
         """Store one complete test set: ``rows`` are (episode_return, length, action_norm[, log_pi[, entropy]]) per
@@ -298,7 +309,8 @@ class StoreWriter:
                 " VALUES (?, ?, ?, ?, ?, ?, ?)",
                 (run_id, kind, p, amplitude, len(rows), now(), perturb_squash),
             )
-            test_set_id = int(cur.lastrowid)
+            test_set_id = cur.lastrowid
+            assert test_set_id is not None  # an INSERT always sets it
             self.conn.executemany(
                 "INSERT INTO test_episodes (test_set_id, episode, episode_return, length, action_norm, log_pi, entropy)"
                 " VALUES (?, ?, ?, ?, ?, ?, ?)",

@@ -15,20 +15,20 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
 
+from slackrl.algo.temperature import check_delta_bar
 from slackrl.conditions import check_conditions
 from slackrl.config import BOX_ONLY_FIELDS, BOX_ONLY_TEST_SETTINGS, DISCRETE_ONLY_FIELDS
+from slackrl.errors import ConfigError
 from slackrl.experiments import Experiment
-from slackrl.train.envs import TaskInfo, check_task, task_conditions, task_info, task_revision
-from slackrl.errors import ConfigError, did_you_mean
-from slackrl.storage import check_storage_folder, place_marker
-from slackrl.sweep.executors import connect_backend, make_executor
 from slackrl.records import RunFailed, RunFinished, RunRecord, TaskFacts
+from slackrl.storage import check_storage_folder, place_marker
 from slackrl.store import StoreWriter, connect
 from slackrl.store.filesystem import check_local_database
 from slackrl.store.heartbeat import Heartbeat
 from slackrl.store.writer import RunRow, owner_id
-from slackrl.algo.temperature import check_delta_bar
+from slackrl.sweep.executors import connect_backend, make_executor
 from slackrl.train.devices import default_workers, resolve_device
+from slackrl.train.envs import TaskInfo, check_task, task_conditions, task_info, task_revision
 from slackrl.train.trainer import GroupSpec, MemberSpec
 
 

@@ -17,9 +17,9 @@ from typing import Any
 
 import torch
 
-from slackrl.errors import SlackrlError
 from slackrl.algo.learner import Learner
 from slackrl.algo.optim.base import BatchedOptimizer
+from slackrl.errors import SlackrlError
 from slackrl.train.tensorfile import load_tensors, save_tensors
 
 CHECKPOINT_FORMAT = 1

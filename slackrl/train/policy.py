@@ -16,11 +16,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from slackrl.config import TrainConfig
-from slackrl.errors import SlackrlError
 from slackrl.algo.discrete import CategoricalActor, expected_log_pi
 from slackrl.algo.nets import Actor
 from slackrl.algo.squash import make_squash
+from slackrl.config import TrainConfig
+from slackrl.errors import SlackrlError
 from slackrl.train.envs import env_action
 from slackrl.train.tensorfile import load_tensor_bytes, load_tensors
 

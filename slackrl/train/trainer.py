@@ -18,20 +18,33 @@ import numpy as np
 import torch
 
 from slackrl import artifacts
-from slackrl.storage import check_worker_storage
-from slackrl.train.checkpoint import (MemberCheckpoint, learner_member_state, load_checkpoint, load_learner_member_state,
-                                      save_checkpoint)
-from slackrl.config import Budget, TrainConfig
-from slackrl.train.envs import action_norm, env_action, make_env, task_info
+from slackrl.algo.buffer import ReplayBuffer
 from slackrl.algo.discrete import DiscreteLearner
 from slackrl.algo.learner import Learner
-from slackrl.algo.buffer import ReplayBuffer
-from slackrl.train.policy import policy_blob
-from slackrl.train.tensorfile import tensor_bytes
+from slackrl.config import Budget, TrainConfig
 from slackrl.errors import SlackrlError
-from slackrl.records import (CheckpointSaved, EpisodeEnded, RunFailed, RunFinished, RunInterrupted, RunRecord,
-                             RunStarted, Sink)
+from slackrl.records import (
+    CheckpointSaved,
+    EpisodeEnded,
+    RunFailed,
+    RunFinished,
+    RunInterrupted,
+    RunRecord,
+    RunStarted,
+    Sink,
+)
+from slackrl.storage import check_worker_storage
+from slackrl.train.checkpoint import (
+    MemberCheckpoint,
+    learner_member_state,
+    load_checkpoint,
+    load_learner_member_state,
+    save_checkpoint,
+)
+from slackrl.train.envs import action_norm, env_action, make_env, task_info
+from slackrl.train.policy import policy_blob
 from slackrl.train.runtime import keep_freed_memory, subnormals_flushed
+from slackrl.train.tensorfile import tensor_bytes
 
 STAT_NAMES = ("critic_loss", "actor_loss", "alpha_loss", "delta_loss", "delta")
 """The update statistics averaged over each episode into its record."""

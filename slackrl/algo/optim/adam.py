@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Iterable
+from typing import Any, Iterable
 
 import torch
 
@@ -26,7 +26,7 @@ class BatchedAdam(BatchedOptimizer):
         eps: float = 1e-8,
     ) -> None:
         super().__init__(params, dict(lr=lr, betas=betas, eps=eps))
-        self._slices: dict[tuple[int, ...], tuple[list, list, list, list]] = {}
+        self._slices: dict[tuple[int, ...], tuple[list[torch.Tensor], list[torch.Tensor], list[torch.Tensor], list[torch.Tensor]]] = {}
 
     def init_state(self, p: torch.Tensor) -> None:
         """Fresh state of parameter ``p`` for every member (checkpoint restore fills single slots)."""
@@ -35,11 +35,11 @@ class BatchedAdam(BatchedOptimizer):
         self.state[p]["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.contiguous_format)
         self._slices.clear()
 
-    def load_state_dict(self, state_dict: dict) -> None:
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         super().load_state_dict(state_dict)
         self._slices.clear()
 
-    def _member_slices(self, params: list[torch.Tensor], members: tuple[int, ...]) -> tuple[list, list, list, list]:
+    def _member_slices(self, params: list[torch.Tensor], members: tuple[int, ...]) -> tuple[list[torch.Tensor], list[torch.Tensor], list[torch.Tensor], list[torch.Tensor]]:
         """Per-member views of weights, moments and step counts (cached: the tensors are updated in place)."""
         key = (id(params[0]), len(params), *members)
         if key not in self._slices:

@@ -14,7 +14,7 @@ from __future__ import annotations
 import bisect
 import math
 from dataclasses import dataclass, field
-from typing import Callable, Iterable, NamedTuple
+from typing import Any, Callable, Iterable, NamedTuple
 
 import torch
 
@@ -99,7 +99,7 @@ class AdaTerm(BatchedOptimizer):
         """Fresh state of every parameter of ``p``'s group (it is one flat vector): m = 0, v = ε², ν = k + ε, t = 0."""
         self._flat_state(next(i for i, g in enumerate(self.param_groups) if any(q is p for q in g["params"])))
 
-    def load_state_dict(self, state_dict: dict) -> None:
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         super().load_state_dict(state_dict)
         self._flat.clear()
         for i, group in enumerate(self.param_groups):
@@ -189,6 +189,7 @@ class AdaTerm(BatchedOptimizer):
                 root = torch.div(v_b, bias2, out=tmp).sqrt_()
                 torch.div(m_b, bias1, out=out).div_(root).mul_(lr)  # lr · m̂ / sqrt(v̂)
                 if old is not None:
+                    assert keep is not None
                     m_b.copy_(torch.where(keep, m_b, old[0]))
                     v_b.copy_(torch.where(keep, v_b, old[1]))
                     out.masked_fill_(~keep, 0.0)
@@ -256,7 +257,7 @@ class _FlatState:
     def fresh(cls, layout: FlatLayout, params: list[torch.Tensor], eps: float, k: float) -> "_FlatState":
         """m = 0, v = ε², ν = k + ε, t = 0, with every view a step uses."""
         ref = params[0]
-        like = dict(dtype=ref.dtype, device=ref.device)
+        like: dict[str, Any] = dict(dtype=ref.dtype, device=ref.device)
         widest = max(b.hi - b.lo for b in layout.blocks())
         state = cls(
             layout, m=torch.zeros(layout.size, **like), v=torch.full((layout.size,), eps**2, **like),

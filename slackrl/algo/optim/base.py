@@ -11,7 +11,7 @@ every piece of state with that same leading axis, step counts included, so that
 from __future__ import annotations
 
 from collections import defaultdict
-from typing import Iterable
+from typing import Any, Iterable
 
 import torch
 
@@ -52,12 +52,12 @@ class BatchedOptimizer:
     ``state_dict``. Not a subclass on purpose: constructing a ``torch.optim.Optimizer`` imports
     ``torch._dynamo`` (about 70 MB of resident memory in every worker process) for features unused here."""
 
-    def __init__(self, params: Iterable[torch.Tensor], defaults: dict) -> None:
+    def __init__(self, params: Iterable[torch.Tensor], defaults: dict[str, Any]) -> None:
         params = list(params)
         if not params:
             raise ValueError("optimizer got an empty parameter list")
         self.defaults = dict(defaults)
-        self.param_groups: list[dict] = [dict(self.defaults, params=params)]
+        self.param_groups: list[dict[str, Any]] = [dict(self.defaults, params=params)]
         self.state: dict[torch.Tensor, dict[str, torch.Tensor]] = defaultdict(dict)
 
     def zero_grad(self, set_to_none: bool = True) -> None:
@@ -68,17 +68,21 @@ class BatchedOptimizer:
                 elif p.grad is not None:
                     p.grad.zero_()
 
+    def step(self, active: torch.Tensor | None = None) -> None:
+        """One update of the members where ``active`` is True (all members when None): each optimiser's own."""
+        raise NotImplementedError
+
     def _params(self) -> list[torch.Tensor]:
         return [p for group in self.param_groups for p in group["params"]]
 
-    def state_dict(self) -> dict:
+    def state_dict(self) -> dict[str, Any]:
         """Copies of every state tensor by parameter index, and the hyperparameters."""
         return {
             "state": {i: {k: v.clone() for k, v in self.state[p].items()} for i, p in enumerate(self._params()) if self.state[p]},
             "param_groups": [{k: v for k, v in g.items() if k != "params"} for g in self.param_groups],
         }
 
-    def load_state_dict(self, state_dict: dict) -> None:
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         params = self._params()
         for group, saved in zip(self.param_groups, state_dict["param_groups"]):
             group.update(saved)

@@ -26,7 +26,6 @@ import torch
 
 from slackrl.algo.optim.base import stat_shape
 
-
 CHUNK = 65_536
 """Most elements in one block of :meth:`FlatLayout.blocks` (256 KiB of float32: a few vectors' blocks fit in L2)."""
 

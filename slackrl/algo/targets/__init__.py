@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Any, Sequence
 
 import torch
 
 
 @torch.no_grad()
-def load_statistics(state: dict, named: Sequence[tuple[str, Sequence[torch.Tensor]]]) -> None:
+def load_statistics(state: dict[str, Any], named: Sequence[tuple[str, Sequence[torch.Tensor]]]) -> None:
     """Copy ``state[name]`` into each named list of statistics tensors, checking counts and shapes first."""
     for key, mine in named:
         theirs = state[key]

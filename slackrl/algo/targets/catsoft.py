@@ -14,13 +14,13 @@ before quoting them as the paper's.
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import Any, Sequence
 
 import torch
 
 from slackrl.algo.optim.adaterm import dof_step, robust_weight
-from slackrl.algo.targets import load_statistics
 from slackrl.algo.optim.base import stat_mean, stat_shape
+from slackrl.algo.targets import load_statistics
 
 
 class ATSoftTarget:
@@ -139,9 +139,9 @@ class ATSoftTarget:
             torch._foreach_addcmul_(self.online, diff, self._views(pull), value=-1.0)  # θ ← θ − λτ(1 − κ)Δ
         nu.copy_(new_nu)
 
-    def state_dict(self) -> dict:
+    def state_dict(self) -> dict[str, Any]:
         """Copies of σ² (like each target tensor) and ν (statistic shape), member axis first."""
         return {"sigma2": [s.clone() for s in self.sigma2], "dof": [d.clone() for d in self.dof]}
 
-    def load_state_dict(self, state: dict) -> None:
+    def load_state_dict(self, state: dict[str, Any]) -> None:
         load_statistics(state, (("sigma2", self.sigma2), ("dof", self.dof)))

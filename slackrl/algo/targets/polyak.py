@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Protocol, Sequence
+from typing import Any, Protocol, Sequence
 
 import torch
 
@@ -14,9 +14,9 @@ class TargetUpdate(Protocol):
 
     def update(self, active: torch.Tensor | None = None) -> None: ...
 
-    def state_dict(self) -> dict: ...
+    def state_dict(self) -> dict[str, Any]: ...
 
-    def load_state_dict(self, state: dict) -> None: ...
+    def load_state_dict(self, state: dict[str, Any]) -> None: ...
 
 
 class PolyakTarget:
@@ -36,8 +36,8 @@ class PolyakTarget:
             moved = theta_bar.lerp(theta, self.tau)
             theta_bar.copy_(torch.where(member_view(active, theta_bar), moved, theta_bar))
 
-    def state_dict(self) -> dict:
+    def state_dict(self) -> dict[str, Any]:
         return {}
 
-    def load_state_dict(self, state: dict) -> None:
+    def load_state_dict(self, state: dict[str, Any]) -> None:
         return None

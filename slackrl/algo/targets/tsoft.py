@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Any, Sequence
 
 import torch
 
-from slackrl.algo.targets import load_statistics
 from slackrl.algo.optim.base import member_view, stat_mean, stat_shape, stat_view
+from slackrl.algo.targets import load_statistics
 
 
 class TSoftTarget:
@@ -92,9 +92,9 @@ class TSoftTarget:
                 sigma2.copy_(torch.where(keep, new_sigma2, sigma2))
                 weight_sum.copy_(torch.where(stat_view(active, weight_sum), new_sum, weight_sum))
 
-    def state_dict(self) -> dict:
+    def state_dict(self) -> dict[str, Any]:
         """Copies of the per-tensor scales ``sigma2`` and weight sums ``W`` (each with leading axis M)."""
         return {"sigma2": [s.clone() for s in self.sigma2], "W": [w.clone() for w in self.weight_sum]}
 
-    def load_state_dict(self, state: dict) -> None:
+    def load_state_dict(self, state: dict[str, Any]) -> None:
         load_statistics(state, (("sigma2", self.sigma2), ("W", self.weight_sum)))

@@ -7,8 +7,8 @@ from typing import Sequence
 
 import torch
 
-from slackrl.sweep.executors import Job, OnRecords
 from slackrl.records import CallbackSink
+from slackrl.sweep.executors import Job, OnRecords
 from slackrl.train.runtime import subnormals_flushed
 
 

@@ -12,8 +12,8 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from concurrent.futures.process import BrokenProcessPool
 from typing import Sequence
 
-from slackrl.sweep.executors import Job, OnRecords
 from slackrl.records import Record, RunFailed, RunRecord, from_wire, to_wire
+from slackrl.sweep.executors import Job, OnRecords
 from slackrl.train.runtime import prepare_worker_process
 
 _QUEUE = None

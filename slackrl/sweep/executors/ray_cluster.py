@@ -13,8 +13,8 @@ import socket
 from typing import Sequence
 
 from slackrl.errors import SlackrlError
-from slackrl.sweep.executors import Job, OnRecords
 from slackrl.records import RunFailed, RunRecord, RunStarted, from_wire, to_wire
+from slackrl.sweep.executors import Job, OnRecords
 
 RAY_HINT = "the ray backend needs Ray: pip install 'slackrl[ray]'"
 TOKEN_HINT = ("copy the head's token (`ray get-auth-token` there) to ~/.ray/auth_token on this machine, or set"
