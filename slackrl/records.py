@@ -66,6 +66,10 @@ class EpisodeEnded:
     delta_loss: float = math.nan
     """NaN for a SAC member (it has no Δ); every loss is NaN for an episode without updates."""
     delta: float = math.nan
+    nu_optimizer: float = math.nan
+    """Median ν of the optimiser's parameter tensors (NaN: an optimiser without ν, or before its first step)."""
+    nu_target: float = math.nan
+    """Median ν of the target rule's parameter tensors (NaN: a rule without ν)."""
 
 
 @dataclass(frozen=True)
