@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import enum
 import shutil
-import sqlite3
 import sys
 from importlib import resources
 from pathlib import Path
@@ -13,7 +12,6 @@ from typing import Callable, List, Optional
 
 import typer
 from rich.console import Console
-from typer._click import exceptions as click_exceptions
 from typer.core import TyperCommand, TyperGroup, TyperOption
 
 from slackrl import __version__
@@ -61,7 +59,7 @@ class Group(TyperGroup):
             return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
         try:
             code = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
-        except click_exceptions.ClickException as exc:  # a usage error: unknown flag, bad value, missing option
+        except typer.TyperException as exc:  # a usage error: unknown flag, bad value, missing option
             where = f" (see '{exc.ctx.command_path} --help')" if getattr(exc, "ctx", None) is not None else ""
             err_console.print(labelled("error:", "bold red", f"{exc.format_message()}{where}"), highlight=False,
                               soft_wrap=True)
@@ -145,6 +143,8 @@ def main(
 def guarded(fn: Callable[[], int | None]) -> None:
     """Run a command body, turning every error into a one-line message and its exit status (2 usage, 1 runtime;
     130 after Ctrl-C, 143 after SIGTERM, which stops it the same way)."""
+    from slackrl.store.source import DatabaseError  # every command body opens the store
+
     try:
         with sigterm_as_interrupt() as sigterm:
             code = fn()
@@ -152,7 +152,7 @@ def guarded(fn: Callable[[], int | None]) -> None:
             code = TERMINATED
     except SlackrlError as exc:
         fail(str(exc), exc.exit_code)
-    except sqlite3.Error as exc:  # anything the store did not anticipate: still one line, still non-zero
+    except DatabaseError as exc:  # anything the store did not anticipate: still one line, still non-zero
         fail(f"database error: {exc}", RUNTIME_FAILURE)
     except OSError as exc:
         fail(f"{exc.strerror or exc}{': ' + str(exc.filename) if exc.filename else ''}", RUNTIME_FAILURE)
@@ -184,11 +184,19 @@ def file_prefix_for(db: str) -> str:
 def definition_of(config: Path, name: str):
     """``name`` as experiments.toml defines it now (a ``Definition``), or None when the file does not define it."""
     from slackrl.experiments import find_experiment
-    from slackrl.store.selection import Definition
 
     experiment = find_experiment(config_path(config), name)
     if experiment is None:
         return None
+    return definition(experiment)
+
+
+def definition(experiment):
+    """What the store compares with an experiment's stored configs (its tasks' revisions looked up)."""
+    from slackrl.store.selection import Definition
+    from slackrl.train.envs import task_conditions, task_revision
+
+    experiment = experiment.with_task_facts(task_revision, task_conditions)
     return Definition(experiment.resolved(), experiment.config_hash, experiment.run_keys())
 
 
@@ -305,11 +313,10 @@ def experiments_(
     """The experiments of experiments.toml and of the database: configs, runs shown and superseded, status counts."""
     from slackrl.experiments import load_experiments
     from slackrl.status import experiments_table
-    from slackrl.store.selection import Definition
 
     def body() -> None:
         defined = load_experiments(config_path(config))
-        definitions = {n: Definition(e.resolved(), e.config_hash, e.run_keys()) for n, e in defined.items()}
+        definitions = {n: definition(e) for n, e in defined.items()}
         descriptions = {n: e.description for n, e in defined.items()}
         console.print(experiments_table(db, definitions, descriptions, str(config_path(config))))
 
@@ -436,7 +443,8 @@ def export(
     all_configs: bool = ALL_CONFIGS_OPTION,
 ) -> None:
     """Export the runs a report shows (or --all-configs) for pandas, Arrow or TensorBoard."""
-    from slackrl.export import default_export_dir, export as export_experiment
+    from slackrl.export import default_export_dir
+    from slackrl.export import export as export_experiment
 
     def body() -> None:
         name, selection = selection_for(db, experiment, config, config_hash, all_configs)
@@ -479,12 +487,11 @@ def prune(
     from slackrl.experiments import load_experiments
     from slackrl.store import connect, open_existing
     from slackrl.store.prune import execute, plan_prune
-    from slackrl.store.selection import Definition
 
     def body() -> None:
         open_existing(db).close()  # a missing database is an error, not a new empty one
         defined = load_experiments(config_path(config))
-        definitions = {n: Definition(e.resolved(), e.config_hash, e.run_keys()) for n, e in defined.items()}
+        definitions = {n: definition(e) for n, e in defined.items()}
 
         def make(conn):
             return plan_prune(conn, definitions, results_dir_for(db), file_prefix_for(db), experiment,
@@ -535,8 +542,8 @@ def delete(
 
 def _render(db: str, run_id: Optional[int], out: Path) -> int:
     from slackrl.conditions import BASELINE_METHOD
-    from slackrl.store import results
     from slackrl.evaluation.render import render_policy
+    from slackrl.store import results
 
     if run_id is None:
         raise ConfigError("--render needs --run RUN_ID")

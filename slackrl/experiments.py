@@ -14,26 +14,21 @@ import os
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Literal, Mapping, NamedTuple, Sequence
+from typing import Any, Callable, Iterable, Mapping, NamedTuple, Sequence
 
-from slackrl.config import (METHODS, SQUASHES, TrainConfig, build_config, check_choice, default_perturb_p,
-                            parse_set_option, resolve_task_name)
 from slackrl.conditions import BASELINE_METHOD
+from slackrl.config import (
+    METHODS,
+    SQUASHES,
+    Budget,
+    TrainConfig,
+    build_config,
+    check_choice,
+    default_perturb_p,
+    parse_set_option,
+    resolve_task_name,
+)
 from slackrl.errors import ConfigError, did_you_mean
-
-
-@dataclass(frozen=True)
-class Budget:
-    """How long each member trains: ``amount`` env steps or episodes."""
-
-    unit: Literal["steps", "episodes"]
-    amount: int
-
-    def __post_init__(self) -> None:
-        if self.unit not in ("steps", "episodes"):
-            raise ConfigError(f"budget unit {self.unit!r}: expected 'steps' or 'episodes'")
-        if isinstance(self.amount, bool) or not isinstance(self.amount, int) or self.amount <= 0:
-            raise ConfigError(f"{self.unit} = {self.amount!r} is out of range: expected a positive integer")
 
 
 class Release(NamedTuple):
@@ -252,6 +247,18 @@ class Experiment:
     """Named config variants (e.g. an ablation): every run is repeated once per variant with its overrides."""
     perturb_squash: str | None = None
     """The perturbed tests' noise map, 'tanh' or 'squareplus'; None: each run's own squash."""
+    task_revisions: Mapping[str, int] = field(default_factory=dict)
+    """Each task's revision, part of its runs' identity (:func:`slackrl.train.envs.task_revision`, stamped by
+    :meth:`with_task_facts` where the tasks are known); a task not named here has revision 0."""
+    task_conditions: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
+    """Each task's own test conditions (:func:`slackrl.train.envs.task_conditions`, stamped likewise): what its runs
+    test where the experiment lists none for it."""
+
+    def with_task_facts(self, task_revision: Callable[[str], int],
+                        task_conditions: Callable[[str], Sequence[str]]) -> Experiment:
+        """This experiment with every task's revision and own test conditions looked up."""
+        return dataclasses.replace(self, task_revisions={t: int(task_revision(t)) for t in self.tasks},
+                                   task_conditions={t: tuple(task_conditions(t)) for t in self.tasks})
 
     def keys_set_for(self, task: str) -> set[str]:
         """The TrainConfig fields this experiment sets explicitly for ``task``: in its config (and ``--set``), in a
@@ -269,7 +276,6 @@ class Experiment:
     def runs(self) -> list[RunSpec]:
         """Expand into one RunSpec per (task, variant, method, seed), in that nesting order (ConfigError when
         they would be more than :func:`max_runs`)."""
-        from slackrl.train.envs import task_conditions, task_revision  # gymnasium's registry: where runs are made
         count = len(self.tasks) * max(len(self.variants), 1) * len(self.methods) * len(self.seeds)
         if count > max_runs():
             raise ConfigError(f"experiment '{self.name}' expands into {count} runs, more than the limit of"
@@ -280,7 +286,7 @@ class Experiment:
             settings = self.per_task.get(task, TaskSettings())
             where = f"experiment '{self.name}', task '{task}'" + (f", variant '{variant}'" if variant else "") + ": "
             config = build_config(self.preset, {**self.overrides, **variant_overrides, **settings.overrides}, where)
-            revision = task_revision(task)
+            revision = self.task_revisions.get(task, 0)
             for method in self.methods:
                 for seed in self.seeds:
                     specs.append(
@@ -298,7 +304,7 @@ class Experiment:
                             if settings.perturb_amplitude is not None
                             else self.perturb_amplitude,
                             perturb_squash=settings.perturb_squash or self.perturb_squash,
-                            test_conditions=settings.test_conditions or tuple(task_conditions(task)),
+                            test_conditions=settings.test_conditions or self.task_conditions.get(task, ()),
                             task_revision=revision,
                         )
                     )

@@ -8,15 +8,15 @@ import numpy as np
 
 from slackrl.config import TrainConfig
 from slackrl.experiments import Budget
-from slackrl.records import ListSink
+from slackrl.records import CheckpointSaved, EpisodeEnded, ListSink, RunFinished
 from slackrl.train.trainer import GroupSpec, MemberSpec, train_group
 
 
 def episode_rows(sink: ListSink) -> dict[int, list[dict]]:
     """Each run's episode records without their wall time, in order."""
     out: dict[int, list[dict]] = {}
-    for r in sink.of_kind("episode"):
-        out.setdefault(r.run_id, []).append({k: v for k, v in r.payload.items() if k != "wall_time"})
+    for r in sink.of_type(EpisodeEnded):
+        out.setdefault(r.run_id, []).append({k: v for k, v in vars(r).items() if k != "wall_time"})
     return out
 
 
@@ -27,13 +27,13 @@ def check_resume_equals_uninterrupted(task: str, config: TrainConfig, members: t
     the uninterrupted ones. Returns the uninterrupted group's records."""
     whole = ListSink()
     train_group(GroupSpec(task, config, Budget("episodes", episodes), members, str(folder)), whole)
-    saved = {r.run_id: r.payload["path"] for r in whole.of_kind("checkpoint") if r.payload["episode"] == resume_at}
+    saved = {r.run_id: r.path for r in whole.of_type(CheckpointSaved) if r.episode == resume_at}
     assert set(saved) == {m.run_id for m in members}
     resumed = ListSink()
     (folder / "again").mkdir()  # --storage must exist
     again = tuple(MemberSpec(m.run_id, m.method, m.seed, saved[m.run_id]) for m in members)
     train_group(GroupSpec(task, config, Budget("episodes", episodes), again, str(folder / "again")), resumed)
-    assert len(resumed.of_kind("finished")) == len(members)
+    assert len(resumed.of_type(RunFinished)) == len(members)
     for m in members:
         assert len(episode_rows(resumed)[m.run_id]) == episodes - resume_at
         np.testing.assert_equal(episode_rows(resumed)[m.run_id], episode_rows(whole)[m.run_id][resume_at:])

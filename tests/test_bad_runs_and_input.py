@@ -22,9 +22,8 @@ from slackrl.config import build_config, parse_set_option
 from slackrl.errors import ConfigError, SlackrlError
 from slackrl.evaluation.driver import unusable_as_failed
 from slackrl.experiments import Budget, Experiment, parse_experiment
-from slackrl.records import Record, TaskFacts
-from slackrl.store import StoreWriter, connect, open_existing
-from slackrl.store import results
+from slackrl.records import EpisodeEnded, RunFailed, RunFinished, RunStarted, TaskFacts, TestFailed, TestSetDone
+from slackrl.store import StoreWriter, connect, open_existing, results
 from slackrl.store.db import read_only_uri
 from slackrl.store.prune import plan_delete
 from slackrl.sweep.scheduler import SweepOptions, run_experiment
@@ -75,12 +74,12 @@ def test_a_policy_with_nan_weights_fails_its_own_run_and_the_others_are_tested(t
 
 def test_a_test_set_with_a_non_finite_return_becomes_that_runs_failure():
     rows = [(-120.5, 200, 0.3), (math.inf, 200, 0.3)]
-    record = Record("test_set", 4, {"kind": "perturbed", "rows": rows})
+    record = TestSetDone(4, kind="perturbed", p=0.05, amplitude=0.2, rows=rows)
     failed = unusable_as_failed(record, "/r/policies/run-4.pt")
-    assert failed.kind == "test_failed" and failed.run_id == 4
-    assert failed.payload["error"] == ("policy file /r/policies/run-4.pt: test episode 1 of its perturbed test returned"
+    assert isinstance(failed, TestFailed) and failed.run_id == 4
+    assert failed.error == ("policy file /r/policies/run-4.pt: test episode 1 of its perturbed test returned"
                                        " inf: not stored")
-    fine = Record("test_set", 5, {"kind": "deterministic", "rows": rows[:1]})
+    fine = TestSetDone(5, kind="deterministic", p=0.0, amplitude=0.0, rows=rows[:1])
     assert unusable_as_failed(fine, "p.pt") is fine
 
 
@@ -104,7 +103,7 @@ def registered(db: Path, name: str = "e", errors: tuple = ("diverged: non-finite
     experiment = Experiment(name, ("Pendulum-v1",), ("sac",), tuple(range(len(errors))), Budget("episodes", 3))
     for row, error in zip(writer.register(experiment, experiment.runs(), PENDULUM), errors):
         if error:
-            writer.write([Record("started", row.run_id, {}), Record("failed", row.run_id, {"error": error})])
+            writer.write([RunStarted(row.run_id), RunFailed(row.run_id, error=error)])
     conn.close()
 
 
@@ -144,10 +143,9 @@ def test_a_method_name_in_mathtext_renders_as_plain_text_in_the_report(tmp_path)
     writer = StoreWriter(conn)
     experiment = Experiment("m", ("Pendulum-v1",), ("sac", "slack"), (0,), Budget("episodes", 4), test_episodes=2)
     for row in writer.register(experiment, experiment.runs(), PENDULUM):
-        episodes = [Record("episode", row.run_id, {"episode": i, "env_step": 50 * (i + 1), "episode_return": -100.0 + i,
-                                                   "length": 50, "wall_time": 0.1 * i}) for i in range(4)]
-        writer.write([Record("started", row.run_id, {}), *episodes,
-                      Record("finished", row.run_id, {"policy_path": f"p{row.run_id}.pt"})])
+        episodes = [EpisodeEnded(row.run_id, episode=i, env_step=50 * (i + 1), episode_return=-100.0 + i, length=50,
+                                 wall_time=0.1 * i) for i in range(4)]
+        writer.write([RunStarted(row.run_id), *episodes, RunFinished(row.run_id, policy_path=f"p{row.run_id}.pt")])
         writer.add_test_set(row.run_id, "deterministic", 0.0, 0.0, [(-90.0 - row.run_id, 50, 0.4), (-95.0, 50, 0.5)])
     conn.execute("UPDATE runs SET method = ? WHERE method = 'slack'", (r"$\frac{$",))
     conn.close()

@@ -20,6 +20,7 @@ from slackrl.algo.compiled import elementwise_heavy, resolve_compile
 from slackrl.algo.learner import Learner
 from slackrl.config import build_config
 from slackrl.errors import ConfigError
+from slackrl.records import EpisodeEnded, RunStarted
 from slackrl.train.trainer import MemberSpec
 from tests.resume_check import check_resume_equals_uninterrupted
 
@@ -151,7 +152,7 @@ def test_a_resumed_compiled_run_equals_the_uninterrupted_compiled_run(tmp_path, 
     config = build_config("paper", {**TINY, "compile": "on", "checkpoint_every": 1})
     members = tuple(MemberSpec(run_id, method, seed) for run_id, method, seed in zip((1, 2), METHODS, SEEDS))
     whole = check_resume_equals_uninterrupted("Pendulum-v1", config, members, 3, 1, tmp_path)
-    assert {r.payload["compile"] for r in whole.of_kind("started")} == {"on"}
+    assert {r.compile for r in whole.of_type(RunStarted)} == {"on"}
 
 
 def test_the_progress_display_says_compiling_until_the_first_episode():
@@ -161,7 +162,6 @@ def test_the_progress_display_says_compiling_until_the_first_episode():
 
     from slackrl.experiments import Budget, Experiment
     from slackrl.progress import SweepProgress
-    from slackrl.records import Record
     from slackrl.store.writer import RunRow
 
     spec = Experiment("e", ("Pendulum-v1",), ("slack",), (3,), Budget("steps", 400)).runs()[0]
@@ -171,11 +171,11 @@ def test_the_progress_display_says_compiling_until_the_first_episode():
     def latest() -> str:
         return progress.progress.tasks[0].fields["latest"]
 
-    progress.update([Record("started", 7, {"env_steps": 0, "compile": "off"})])
+    progress.update([RunStarted(7, env_steps=0, compile="off")])
     assert latest() == ""
-    progress.update([Record("started", 7, {"env_steps": 0, "compile": "on"})])
+    progress.update([RunStarted(7, env_steps=0, compile="on")])
     assert latest() == "compiling · Pendulum-v1 slack/s3"
-    progress.update([Record("episode", 7, {"env_step": 200, "episode": 0, "episode_return": -1200.0})])
+    progress.update([EpisodeEnded(7, episode=0, env_step=200, episode_return=-1200.0, length=200)])
     assert latest().startswith("ep 1 · Pendulum-v1 slack/s3 R=-1200.0")
 
 

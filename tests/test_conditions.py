@@ -23,14 +23,14 @@ from slackrl.errors import ConfigError
 from slackrl.evaluation.driver import run_eval
 from slackrl.evaluation.episodes import episode_seed, evaluate_policy
 from slackrl.experiments import Budget, Experiment, TaskSettings, load_experiments
-from slackrl.records import Record
+from slackrl.records import RunFinished, RunStarted
 from slackrl.report import build_report
 from slackrl.report import conditions as table1
 from slackrl.store import StoreWriter, connect
 from slackrl.store.prune import plan_prune
 from slackrl.store.selection import Definition, Selection, choose
 from slackrl.sweep.scheduler import validate_experiment
-from slackrl.train.envs import task_info
+from slackrl.train.envs import task_conditions, task_info, task_revision
 from slackrl.train.policy import load_policy, policy_blob
 from slackrl.train.tensorfile import tensor_bytes
 
@@ -43,8 +43,10 @@ CONDITIONS = ("fixed", "vanilla", "weight", "interaction")
 
 
 def _experiment(conditions=CONDITIONS) -> Experiment:
-    return Experiment("cond", (SHORT,), ("sac", "slack"), (0, 1), Budget("steps", 100), test_episodes=2,
-                      per_task={SHORT: TaskSettings(test_conditions=tuple(conditions))})
+    """The impedance task's study, its revision looked up as `slackrl train` does."""
+    experiment = Experiment("cond", (SHORT,), ("sac", "slack"), (0, 1), Budget("steps", 100), test_episodes=2,
+                            per_task={SHORT: TaskSettings(test_conditions=tuple(conditions))})
+    return experiment.with_task_facts(task_revision, task_conditions)
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +66,7 @@ def tested_db(tmp_path_factory):
         actor.reset_parameters([torch.Generator().manual_seed(row.run_id)])
         policy = tensor_bytes(policy_blob(actor.state_dict(), config, SHORT, info.obs_dim, info.act_dim,
                                           info.action_low, info.action_high))
-        writer.write([Record("started", row.run_id, {}), Record("finished", row.run_id, {"policy": policy})])
+        writer.write([RunStarted(row.run_id), RunFinished(row.run_id, policy=policy)])
     conn.close()
     summary = run_eval(db, "cond", workers=1)
     assert summary.errors == {}
@@ -172,7 +174,7 @@ def test_the_task_revision_is_part_of_a_runs_identity(tested_db, tmp_path):
     before = [dataclasses.replace(spec, task_revision=0) for spec in experiment.runs()]  # as revision 0 stored them
     old_rows = writer.register(experiment, before, validate_experiment(experiment))
     for row in old_rows:
-        writer.write([Record("started", row.run_id, {}), Record("finished", row.run_id, {"policy_path": "p.pt"})])
+        writer.write([RunStarted(row.run_id), RunFinished(row.run_id, policy_path="p.pt")])
     rows = writer.register(experiment, experiment.runs())
     conn.close()
     assert {r.status for r in rows} == {"pending"}  # trained anew, not adopted
@@ -186,6 +188,7 @@ def test_a_baseline_is_not_shown_without_its_trained_runs(tested_db):
     db, _ = tested_db
     longer = Experiment("cond", (SHORT,), ("sac", "slack"), (0, 1), Budget("steps", 200), test_episodes=2,
                         per_task={SHORT: TaskSettings(test_conditions=CONDITIONS)})
+    longer = longer.with_task_facts(task_revision, task_conditions)
     definition = Definition(longer.resolved(), longer.config_hash, longer.run_keys())
     fixed = results.runs(db, "cond").query("method == 'fixed'")
     assert {("fixed", int(s), h) for s, h in zip(fixed.seed, fixed.config_hash)} <= {k[1:] for k in longer.run_keys()}

@@ -16,7 +16,7 @@ from slackrl.algo.optim.adaterm import AdaTerm
 from slackrl.algo.targets.catsoft import ATSoftTarget
 from slackrl.config import build_config
 from slackrl.experiments import Budget
-from slackrl.records import ListSink
+from slackrl.records import EpisodeEnded, ListSink
 from slackrl.train.trainer import GroupSpec, MemberSpec, train_group
 
 START = 1.0 + 1e-5
@@ -87,11 +87,11 @@ def test_training_records_each_members_nu(tmp_path) -> None:
         spec = GroupSpec("Pendulum-v1", build_config(preset, small), Budget("steps", steps),
                          (MemberSpec(1, "sac", 0), MemberSpec(2, "slack", 1)), str(tmp_path / preset))
         train_group(spec, sink)
-        records[preset] = [r.payload for r in sink.of_kind("episode")]
+        records[preset] = sink.of_type(EpisodeEnded)
     paper = records["paper"]
     assert len(paper) == 4  # 2 episodes of 200 steps per member
     for row in paper:
-        assert math.isfinite(row["nu_target"]) and row["nu_target"] >= START
+        assert math.isfinite(row.nu_target) and row.nu_target >= START
     last = paper[-1]
-    assert last["nu_optimizer"] > START + 1e-6 and last["nu_target"] > START + 1e-6  # beyond float32's resolution
-    assert records["sb3"] and all("nu_optimizer" not in row and "nu_target" not in row for row in records["sb3"])
+    assert last.nu_optimizer > START + 1e-6 and last.nu_target > START + 1e-6  # beyond float32's resolution
+    assert records["sb3"] and all(math.isnan(row.nu_optimizer) and math.isnan(row.nu_target) for row in records["sb3"])

@@ -12,17 +12,16 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from PIL import Image
 from scipy import ndimage
 
-from slackrl.experiments import Budget, Experiment
 from slackrl.errors import SlackrlError
-from slackrl.records import Record, TaskFacts
-from slackrl.report import build_report, default_out_dir, parse_formats
+from slackrl.experiments import Budget, Experiment
+from slackrl.records import EpisodeEnded, RunFailed, RunFinished, RunStarted, TaskFacts
+from slackrl.report import build_report, default_out_dir, parse_formats, tables
 from slackrl.report import data as rdata
-from slackrl.report import tables
 from slackrl.report.style import METHOD_COLORS
 from slackrl.store import StoreWriter, connect
+from tests.helpers import decode_png
 
 TASKS = ("Pendulum-v1", "Hopper-v4", "HopperBulletEnv-v0", "MadeUp-v0")
 ACT_DIM = {"Pendulum-v1": 1, "Hopper-v4": 3, "HopperBulletEnv-v0": 3, "MadeUp-v0": 2}
@@ -47,15 +46,15 @@ def episode_payload(task: str, method: str, seed: int, ep: int, rng: np.random.G
 
 def write_run(writer: StoreWriter, run_id: int, task: str, method: str, seed: int, n: int, status: str,
               rng: np.random.Generator, offset: float = 0.0) -> None:
-    records = [Record("started", run_id, {})]
+    records = [RunStarted(run_id)]
     for ep in range(n):
         payload = episode_payload(task, method, seed, ep, rng)
         payload["episode_return"] += offset
-        records.append(Record("episode", run_id, payload))
+        records.append(EpisodeEnded(run_id, **payload))
     if status == "finished":
-        records.append(Record("finished", run_id, {"policy_path": f"/tmp/policy_{run_id}.pt"}))
+        records.append(RunFinished(run_id, policy_path=f"/tmp/policy_{run_id}.pt"))
     elif status == "failed":
-        records.append(Record("failed", run_id, {"error": "non-finite critic_loss by env step 2400 (episode 12)\ntrace"}))
+        records.append(RunFailed(run_id, error="non-finite critic_loss by env step 2400 (episode 12)\ntrace"))
     writer.write(records)
 
 
@@ -143,13 +142,6 @@ STATS_FILES = ("stats_per_task.csv", "stats_comparisons.csv", "stats_aggregate.c
 
 
 # ------------------------------------------------------------------ files
-def _decode_png(path: Path) -> tuple[np.ndarray, tuple[float, float]]:
-    """The PNG's RGB pixels in [0, 1] (fully decoded) and its stated resolution in dots per inch."""
-    with Image.open(path) as image:
-        assert image.format == "PNG"
-        return np.asarray(image.convert("RGB"), dtype=float) / 255.0, image.info["dpi"]
-
-
 def _count_panels(rgb: np.ndarray) -> int:
     """Axes in a figure, counted by their left spines: near-black vertical lines over 12% of the height."""
     dark = (rgb < 0.2).all(axis=-1)
@@ -168,7 +160,7 @@ def test_every_file_exists(report):
     for name in FIGURES:
         path = report.out_dir / f"{name}.png"
         assert path.is_file() and path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
-        _decode_png(path)
+        decode_png(path)
     for name in STATS_FILES + ("report.html",):
         assert (report.out_dir / name).is_file(), name
     assert report.html == report.out_dir / "report.html"
@@ -176,10 +168,10 @@ def test_every_file_exists(report):
 
 
 def test_figures_have_a_panel_per_task_in_the_method_colours(report):
-    rgb, _ = _decode_png(report.out_dir / "fig1_delta_loss.png")
+    rgb, _ = decode_png(report.out_dir / "fig1_delta_loss.png")
     assert _count_panels(rgb) == 2  # Fig. 1 is not per task: one panel per reading of eq. (12)'s switch
     for name in (f for f in FIGURES if f != "fig1_delta_loss"):
-        rgb, dpi = _decode_png(report.out_dir / f"{name}.png")
+        rgb, dpi = decode_png(report.out_dir / f"{name}.png")
         assert dpi == pytest.approx((200, 200), abs=0.01), name
         # four tasks, one panel each; the aggregate figure: IQM of four metrics and P(slack > SAC)
         assert _count_panels(rgb) == (5 if name == "extra_aggregate" else 4), name
@@ -431,10 +423,10 @@ def test_runs_with_only_warm_up_episodes_report_without_an_ln_pi_curve(tmp_path)
     warm = Experiment("warm", ("Pendulum-v1",), ("sac", "slack"), (0,), Budget("episodes", 2))
     rng = np.random.default_rng(0)
     for row in writer.register(warm, warm.runs(), KNOWN_TASKS):
-        records = [Record("started", row.run_id, {})]
+        records = [RunStarted(row.run_id)]
         for ep in range(2):
-            records.append(Record("episode", row.run_id, {**episode_payload("Pendulum-v1", row.spec.method, 0, ep, rng),
-                                                           "log_pi": None, "delta": None}))
+            records.append(EpisodeEnded(row.run_id, **{**episode_payload("Pendulum-v1", row.spec.method, 0, ep, rng),
+                                                            "log_pi": None, "delta": None}))
         writer.write(records)
     conn.close()
     result = build_report(tmp_path / "w.db", "warm", out_dir=tmp_path / "out", reps=REPS)

@@ -8,6 +8,7 @@ driver alone (what an OOM killer or a lost node does) and still clean up any wor
 from __future__ import annotations
 
 import contextlib
+import datetime as dt
 import os
 import random
 import signal
@@ -16,7 +17,6 @@ import subprocess
 import sys
 import threading
 import time
-import datetime as dt
 from pathlib import Path
 
 import numpy as np
@@ -25,9 +25,10 @@ from typer.testing import CliRunner
 
 from slackrl.cli import app
 from slackrl.experiments import Budget, Experiment
-from slackrl.records import Record
-from slackrl.sweep.scheduler import SweepOptions, SweepSummary, claim_runs, owner_alive, plan_groups, run_experiment
+from slackrl.records import CheckpointSaved, EpisodeEnded, Record, RunFinished, RunRecord, RunStarted
 from slackrl.store import StoreWriter, connect
+from slackrl.store.heartbeat import owner_alive
+from slackrl.sweep.scheduler import SweepOptions, plan_groups, run_experiment
 from slackrl.train.trainer import train_group
 from tests.dbcheck import check_db, integrity, read_episodes, read_runs
 from tests.processes import session_processes
@@ -309,21 +310,21 @@ def test_records_lost_in_flight_resume_from_the_recorded_checkpoint(tmp_path, on
     writer = StoreWriter(conn)
     rows = writer.register(experiment, experiment.runs())
     dead_owner = f"{socket.gethostname()}:{dead_pid()}"
-    claimed = claim_runs(conn, rows, dead_owner, False, SweepSummary("inflight"))
+    claimed = writer.claim(rows, dead_owner).runs
     (group,) = plan_groups(claimed, 1, str(tmp_path))
     stop = threading.Event()
-    emitted: list[Record] = []
+    emitted: list[RunRecord] = []
 
     class Sink:
-        def emit(self, record: Record) -> None:
+        def emit(self, record: RunRecord) -> None:
             emitted.append(record)
-            if record.kind == "checkpoint" and record.payload["episode"] == 2:
+            if isinstance(record, CheckpointSaved) and record.episode == 2:
                 stop.set()  # the worker goes on no further
 
     train_group(group, Sink(), "cpu", stop)
-    kinds = [(r.kind, r.payload.get("episode")) for r in emitted]
+    kinds = [(r.wire_kind, getattr(r, "episode", None)) for r in emitted]
     assert kinds[:5] == [("started", None), ("episode", 0), ("checkpoint", 1), ("episode", 1), ("checkpoint", 2)]
-    lost_episode_1 = emitted[3].payload
+    lost_episode_1 = emitted[3]
     writer.write(emitted[:3])  # the driver got 'started', episode 0 and the first checkpoint, then died
     conn.close()
     assert read_runs(db)[group.members[0].run_id]["checkpoint_episode"] == 1
@@ -332,7 +333,7 @@ def test_records_lost_in_flight_resume_from_the_recorded_checkpoint(tmp_path, on
     assert summary.trained == [group.members[0].run_id] and summary.failed == {}
     episodes = check_db(db)[group.members[0].run_id]
     assert len(episodes) == 3
-    assert episodes[1][3] == lost_episode_1["episode_return"]  # episode 1 redone exactly, from the checkpoint at 1
+    assert episodes[1][3] == lost_episode_1.episode_return  # episode 1 redone exactly, from the checkpoint at 1
     assert read_runs(db)[group.members[0].run_id]["status"] == "finished"
     assert sorted(p.name for p in (tmp_path / "checkpoints").glob("*")) == []
 
@@ -353,31 +354,30 @@ def test_writer_checkpoint_bookkeeping(tmp_path):
         path.write_bytes(b"state")
         return str(path)
 
-    def episode(i: int) -> Record:
-        return Record("episode", rid, {"episode": i, "env_step": 10 * (i + 1), "episode_return": -float(i),
-                                       "length": 10, "wall_time": 1.0})
+    def episode(i: int) -> EpisodeEnded:
+        return EpisodeEnded(rid, episode=i, env_step=10 * (i + 1), episode_return=-float(i), length=10, wall_time=1.0)
 
     def stored() -> tuple:
         return conn.execute("SELECT checkpoint_path, checkpoint_episode FROM runs WHERE run_id = ?", (rid,)).fetchone()
 
     c2 = ckpt(2)
-    writer.write([Record("checkpoint", rid, {"path": c2, "episode": 2})])
+    writer.write([CheckpointSaved(rid, path=c2, episode=2)])
     # a session resumes from episode 2, then saves at 4 and 6: 4 is superseded, 2 (where it started) stays
-    writer.write([Record("started", rid, {"resumed_from_episode": 2, "checkpoint": c2, "env_steps": 20}),
+    writer.write([RunStarted(rid, resumed_from_episode=2, checkpoint=c2, env_steps=20),
                   *[episode(i) for i in range(4)]])
     c4 = ckpt(4)
-    writer.write([Record("checkpoint", rid, {"path": c4, "episode": 4}), episode(4), episode(5)])
+    writer.write([CheckpointSaved(rid, path=c4, episode=4), episode(4), episode(5)])
     c6 = ckpt(6)
-    writer.write([Record("checkpoint", rid, {"path": c6, "episode": 6})])
+    writer.write([CheckpointSaved(rid, path=c6, episode=6)])
     assert stored() == (c6, 6)
     assert Path(c2).exists() and not Path(c4).exists() and Path(c6).exists()
     # a batch that fails rolls back and deletes nothing
     c8 = ckpt(8)
-    with pytest.raises(ValueError, match="record kind .no-such-kind."):
-        writer.write([Record("checkpoint", rid, {"path": c8, "episode": 8}), Record("no-such-kind", rid)])
+    with pytest.raises(ValueError, match="not a record: Record"):
+        writer.write([CheckpointSaved(rid, path=c8, episode=8), Record("no-such-kind", rid)])
     assert stored() == (c6, 6) and Path(c6).exists()
     # the job is retried from its first checkpoint (episode 2): rows from 2 on go, and the database names c2 again
-    writer.write([Record("started", rid, {"resumed_from_episode": 2, "checkpoint": c2, "env_steps": 20})])
+    writer.write([RunStarted(rid, resumed_from_episode=2, checkpoint=c2, env_steps=20)])
     assert stored() == (c2, 2)
     assert Path(c2).exists() and not Path(c6).exists()
     assert [r[0] for r in conn.execute("SELECT episode FROM episodes WHERE run_id = ?", (rid,))] == [0, 1]
@@ -385,8 +385,8 @@ def test_writer_checkpoint_bookkeeping(tmp_path):
     (folder / f".run-{rid}-ep6.pt.4242.tmp").write_bytes(b"half")
     (folder / f"run-{rid}1-ep2.pt").write_bytes(b"run {rid}1")
     c4 = ckpt(4)
-    writer.write([Record("checkpoint", rid, {"path": c4, "episode": 4}),
-                  Record("finished", rid, {"policy_path": str(tmp_path / "p.pt"), "episodes": 9, "env_steps": 90})])
+    writer.write([CheckpointSaved(rid, path=c4, episode=4),
+                  RunFinished(rid, policy_path=str(tmp_path / "p.pt"), episodes=9, env_steps=90)])
     assert stored() == (None, None)
     assert sorted(p.name for p in folder.iterdir()) == [f"run-{rid}1-ep2.pt"]  # another run's
     conn.close()
@@ -426,11 +426,12 @@ def test_two_drivers_on_one_database_never_share_a_run(tmp_path, trainers):
     assert sorted(len(rows) for rows in episodes.values()) == [2, 2]
 
 
-def test_claim_runs_respects_live_owners(tmp_path):
+def test_a_claim_respects_live_owners(tmp_path):
     experiment = Experiment("claim", ("Pendulum-v1",), ("sac",), tuple(range(7)), Budget("steps", 100), overrides=TINY)
     db = tmp_path / "claim.db"
     conn = connect(db)
-    rows = StoreWriter(conn).register(experiment, experiment.runs())
+    writer = StoreWriter(conn)
+    rows = writer.register(experiment, experiment.runs())
     ids = [r.run_id for r in rows]
     host = socket.gethostname()
     old = (dt.datetime.now(dt.timezone.utc) - dt.timedelta(hours=2)).isoformat(timespec="seconds")
@@ -457,8 +458,8 @@ def test_claim_runs_respects_live_owners(tmp_path):
     assert owner_alive("elsewhere.invalid:1", None) is False
 
     me = f"{host}:{os.getpid()}"
-    summary = SweepSummary("claim")
-    claimed = {r.run_id: r for r in claim_runs(conn, rows, me, False, summary)}
+    summary = writer.claim(rows, me)
+    claimed = {r.run_id: r for r in summary.runs}
     assert sorted(claimed) == [ids[0], ids[2], ids[6]]
     assert claimed[ids[2]].checkpoint_path == str(live_ckpt) and claimed[ids[2]].checkpoint_episode == 3
     assert (summary.skipped_finished, summary.skipped_failed, summary.busy_elsewhere) == (1, 1, 2)
@@ -467,12 +468,11 @@ def test_claim_runs_respects_live_owners(tmp_path):
     assert stored[ids[5]]["owner"] == "elsewhere.invalid:123"  # a live owner's run is left alone
 
     # a second driver now finds everything it could train owned by a live process
-    again = SweepSummary("claim")
-    assert claim_runs(conn, rows, f"{host}:{os.getpid()}x", False, again) == []
+    again = writer.claim(rows, f"{host}:{os.getpid()}x")
+    assert again.runs == []
     assert again.busy_elsewhere == 5 and again.skipped_finished == 1 and again.skipped_failed == 1
     # --retry-failed takes the failed run; its vanished checkpoint is forgotten so it trains from scratch
-    retry = SweepSummary("claim")
-    (retried,) = claim_runs(conn, rows, me, True, retry)
+    (retried,) = writer.claim(rows, me, retry_failed=True).runs
     assert retried.run_id == ids[4] and retried.checkpoint_path is None
     assert read_runs(db)[ids[4]]["checkpoint_path"] is None
     conn.close()
@@ -484,8 +484,8 @@ def test_checkpoints_removed_when_a_run_finishes_unless_kept(tmp_path, one_torch
                             test_episodes=2)
     existed = []
 
-    def watch(records: list[Record]) -> None:
-        existed.extend((r.payload["path"], Path(r.payload["path"]).is_file()) for r in records if r.kind == "checkpoint")
+    def watch(records: list[RunRecord]) -> None:
+        existed.extend((r.path, Path(r.path).is_file()) for r in records if isinstance(r, CheckpointSaved))
 
     plain = tmp_path / "plain"
     summary = run_experiment(experiment, str(plain / "db.sqlite"),

@@ -22,7 +22,7 @@ from slackrl.atomicfile import read_small, write_atomic  # noqa: E402
 from slackrl.errors import SlackrlError  # noqa: E402
 from slackrl.experiments import Budget, Experiment  # noqa: E402
 from slackrl.export import export  # noqa: E402
-from slackrl.records import Record, TaskFacts  # noqa: E402
+from slackrl.records import EpisodeEnded, RunFinished, RunStarted, TaskFacts  # noqa: E402
 from slackrl.report import figures  # noqa: E402
 from slackrl.storage import check_storage_folder, place_marker  # noqa: E402
 from slackrl.store import StoreWriter, connect  # noqa: E402
@@ -160,7 +160,7 @@ def finished_run(results: Path, victim: Path) -> tuple[str, int]:
     writer = StoreWriter(conn, file_prefix="slackrl-", results_dir=results)
     experiment = Experiment("e", ("Pendulum-v1",), ("sac",), (0,), Budget("episodes", 2))
     (row,) = writer.register(experiment, experiment.runs(), {"Pendulum-v1": TaskFacts(1, "Other")})
-    writer.write([Record("started", row.run_id, {}), Record("finished", row.run_id, {"policy": b"policy"})])
+    writer.write([RunStarted(row.run_id), RunFinished(row.run_id, policy=b"policy")])
     conn.close()
     return db, row.run_id
 
@@ -219,10 +219,9 @@ def test_a_policy_arriving_for_a_linked_policies_folder_fails_its_run(results, v
     experiment = Experiment("e", ("Pendulum-v1",), ("sac",), (0,), Budget("episodes", 2))
     (row,) = writer.register(experiment, experiment.runs(), {"Pendulum-v1": TaskFacts(1, "Other")})
     (results / "policies").symlink_to(victim.parent, target_is_directory=True)
-    writer.write([Record("started", row.run_id, {}),
-                  Record("episode", row.run_id, {"episode": 0, "env_step": 200, "episode_return": -1.5,
-                                                   "length": 200, "wall_time": 0.5}),
-                  Record("finished", row.run_id, {"policy": b"policy"})])
+    writer.write([RunStarted(row.run_id),
+                  EpisodeEnded(row.run_id, episode=0, env_step=200, episode_return=-1.5, length=200, wall_time=0.5),
+                  RunFinished(row.run_id, policy=b"policy")])
     status, error = writer.outcome(row.run_id)
     (episodes,) = conn.execute("SELECT COUNT(*) FROM episodes").fetchone()
     conn.close()

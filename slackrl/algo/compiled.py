@@ -10,13 +10,13 @@ it costs ~70 MB of resident memory per process.
 from __future__ import annotations
 
 import shutil
-from typing import Callable, TypeVar
+from typing import Any, Callable, TypeVar, cast
 
 import torch
 
 from slackrl.config import TrainConfig
 
-F = TypeVar("F", bound=Callable)
+F = TypeVar("F", bound=Callable[..., Any])
 
 COMPILE_CHOICES = ("off", "on", "auto")
 
@@ -59,7 +59,8 @@ def compile_functions(functions: tuple[F, ...], device: torch.device) -> tuple[F
     import torch._dynamo  # deferred on purpose: see the module docstring
 
     torch._dynamo.reset()
-    return tuple(torch.compile(fn, fullgraph=True, dynamic=False, mode=compile_mode(device)) for fn in functions)
+    mode = compile_mode(device)
+    return tuple(cast(F, torch.compile(fn, fullgraph=True, dynamic=False, mode=mode)) for fn in functions)
 
 
 def compile_mode(device: torch.device) -> str:
@@ -70,4 +71,4 @@ def compile_mode(device: torch.device) -> str:
 def mark_step(device: torch.device) -> None:
     """Tell CUDA graphs that a new update begins (the previous update's outputs have been read)."""
     if device.type == "cuda":
-        torch.compiler.cudagraph_mark_step_begin()
+        torch.compiler.cudagraph_mark_step_begin()  # type: ignore[no-untyped-call]  # untyped in torch

@@ -33,7 +33,7 @@ Shapes: M members, B batch, |A| actions. A stored action is its index, one float
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 import torch
@@ -42,6 +42,7 @@ from torch import nn
 from slackrl.algo.buffer import Batch
 from slackrl.algo.learner import Learner, td_target
 from slackrl.algo.nets import BatchedMLP, member_draws
+from slackrl.algo.squash import Squash
 
 
 def expected_log_pi(log_probs: torch.Tensor) -> torch.Tensor:
@@ -91,7 +92,8 @@ class CategoricalActor(nn.Module):
 
     def deterministic(self, obs: torch.Tensor) -> torch.Tensor:
         """The test action argmax_a π(a|s), (M, B)."""
-        return self.net(obs.unsqueeze(1)).squeeze(1).float().argmax(-1)
+        logits: torch.Tensor = self.net(obs.unsqueeze(1))
+        return logits.squeeze(1).float().argmax(-1)
 
 
 class TwinQCritic(nn.Module):
@@ -105,7 +107,8 @@ class TwinQCritic(nn.Module):
         self.net.reset_parameters(gens)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.net(obs.unsqueeze(1).expand(-1, 2, -1, -1)).float()
+        q: torch.Tensor = self.net(obs.unsqueeze(1).expand(-1, 2, -1, -1))
+        return q.float()
 
 
 class DiscreteLearner(Learner):
@@ -114,7 +117,7 @@ class DiscreteLearner(Learner):
 
     discrete = True
 
-    def _networks(self, obs_dim: int, act_dim: int, squash) -> tuple[nn.Module, nn.Module, nn.Module]:
+    def _networks(self, obs_dim: int, act_dim: int, squash: Squash) -> tuple[Any, Any, Any]:
         """The categorical actor and the twin Q(s, ·) critics with their target copy (``squash`` is Δ's only)."""
         cfg, M = self.config, self.members
         return (CategoricalActor(M, obs_dim, act_dim, cfg.hidden, cfg.norm),
@@ -169,6 +172,7 @@ class DiscreteLearner(Learner):
             q, q_bar = both.chunk(2, dim=-1)
         critic_loss = (0.5 * (q - y[:, None]).pow(2)).mean(-1).sum(1)
         if self.l2c2 is not None:
+            assert l2c2_weight is not None  # set above with L2C2 on
             critic_loss = critic_loss + self.l2c2.critic_penalty(l2c2_weight, q, q_bar)
         return critic_loss, l2c2_weight, obs_bar
 
@@ -179,10 +183,12 @@ class DiscreteLearner(Learner):
         if self.l2c2 is None:
             log_probs = self.actor.log_probs(obs)
         else:
+            assert obs_bar is not None and l2c2_weight is not None  # the critic loss made them with L2C2 on
             log_probs, log_probs_bar = self.actor.log_probs(torch.cat([obs, obs_bar], 1)).chunk(2, dim=1)
         with torch.no_grad():
             q_pi = self.critic(obs).min(dim=1).values
         loss = actor_loss(log_probs, q_pi, alpha)
         if self.l2c2 is not None:
+            assert l2c2_weight is not None
             loss = loss + self.l2c2.categorical_policy_penalty(l2c2_weight, log_probs, log_probs_bar)
         return loss, expected_log_pi(log_probs.detach())

@@ -6,23 +6,22 @@ then summed over the active members, so each member's gradient equals the gradie
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple, Sequence
+from typing import Any, Callable, Iterable, NamedTuple, Sequence
 
 import numpy as np
 import torch
-from torch import nn
 
-from slackrl.config import TrainConfig
 from slackrl.algo.buffer import Batch
 from slackrl.algo.compiled import compile_functions, mark_step, resolve_compile
 from slackrl.algo.l2c2 import L2C2
 from slackrl.algo.nets import Actor, TwinCritic, member_draws, member_generators, set_compute_dtype
-from slackrl.algo.optim.base import BatchedOptimizer, member_medians
 from slackrl.algo.optim.adam import BatchedAdam
+from slackrl.algo.optim.base import BatchedOptimizer, member_medians
 from slackrl.algo.precision import resolve_precision
-from slackrl.algo.squash import make_squash
+from slackrl.algo.squash import Squash, make_squash
 from slackrl.algo.targets.polyak import PolyakTarget, TargetUpdate
 from slackrl.algo.temperature import AutoTemperature, SlackTemperature, TemperatureLosses
+from slackrl.config import TrainConfig
 
 # Independent random streams per member (each network's init, rollout noise, update noise, replay indices).
 STREAM_ACTOR, STREAM_CRITIC, STREAM_DELTA, STREAM_ROLLOUT, STREAM_UPDATE = range(5)
@@ -42,7 +41,7 @@ class UpdateStats(NamedTuple):
 
 
 
-def make_optimizer(config: TrainConfig, params) -> BatchedOptimizer:
+def make_optimizer(config: TrainConfig, params: Iterable[torch.Tensor]) -> BatchedOptimizer:
     """The member-batched optimiser named by TrainConfig.optimizer, at TrainConfig.lr."""
     params = list(params)
     if config.optimizer == "adam":
@@ -54,7 +53,7 @@ def make_optimizer(config: TrainConfig, params) -> BatchedOptimizer:
     raise ValueError(f"unknown optimizer {config.optimizer!r}")
 
 
-def make_target_update(config: TrainConfig, online, target) -> TargetUpdate:
+def make_target_update(config: TrainConfig, online: list[torch.Tensor], target: list[torch.Tensor]) -> TargetUpdate:
     """The target-network update named by TrainConfig.target_update."""
     if config.target_update == "polyak":
         return PolyakTarget(online, target, config.tau)
@@ -143,13 +142,14 @@ class Learner:
         self.replay_rngs = [np.random.default_rng([int(s), STREAM_UPDATE]) for s in seeds]
         self.uniform_rngs = [np.random.default_rng([int(s), STREAM_ROLLOUT]) for s in seeds]
 
-    def _networks(self, obs_dim: int, act_dim: int, squash) -> tuple[nn.Module, nn.Module, nn.Module]:
-        """Actor, critics and their target copy (untrained): the squashed Gaussian and Q(s, a)."""
+    def _networks(self, obs_dim: int, act_dim: int, squash: Squash) -> tuple[Any, Any, Any]:
+        """Actor, critics and their target copy (untrained): the squashed Gaussian and Q(s, a) (Any: the discrete
+        learner's are other modules with the same methods)."""
         cfg, M = self.config, self.members
         return (Actor(M, obs_dim, act_dim, cfg.hidden, cfg.norm, squash, cfg.log_std_min, cfg.log_std_max),
                 TwinCritic(M, obs_dim, act_dim, cfg.hidden, cfg.norm), TwinCritic(M, obs_dim, act_dim, cfg.hidden, cfg.norm))
 
-    def _loss_functions(self) -> tuple[Callable, Callable, Callable]:
+    def _loss_functions(self) -> tuple[Callable[..., Any], ...]:
         """The critic, actor and temperature loss functions of :meth:`update`: compiled when ``compile`` is on."""
         functions = (self.critic_loss, self.actor_loss, self.temperature.losses)
         if self.compile == "off":
@@ -226,7 +226,7 @@ class Learner:
         u = () if self.l2c2 is None else (self.l2c2.draw(self.update_gens, active, batch, self.obs_dim, self.device),)
         return (next_noise, *u, self._noise(self.update_gens, active, batch))
 
-    def _without_critic_gradients(self, fn: Callable, *args):
+    def _without_critic_gradients(self, fn: Callable[..., Any], *args: Any) -> Any:
         """``fn(*args)`` with the critics' parameters not requiring gradients (the actor's loss reads the critics, but
         its step moves the actor only; a compiled backward would otherwise compute the critics' gradients too)."""
         self.critic.requires_grad_(False)
@@ -252,6 +252,7 @@ class Learner:
             q, q_bar = self.critic(torch.cat([obs, obs_bar], 1), torch.cat([act, act], 1)).chunk(2, dim=-1)
         critic_loss = (0.5 * (q - y[:, None]).pow(2)).mean(-1).sum(1)
         if self.l2c2 is not None:
+            assert l2c2_weight is not None  # set above with L2C2 on
             critic_loss = critic_loss + self.l2c2.critic_penalty(l2c2_weight, q, q_bar)
         return critic_loss, l2c2_weight, obs_bar
 
@@ -263,11 +264,13 @@ class Learner:
         if self.l2c2 is None:
             new_act, log_pi = self.actor.sample(obs, noise)
         else:
+            assert obs_bar is not None and l2c2_weight is not None  # the critic loss made them with L2C2 on
             mean, log_std = (x.chunk(2, dim=1) for x in self.actor.distribution(torch.cat([obs, obs_bar], 1)))
             new_act, log_pi = self.actor.sample_from(mean[0], log_std[0], noise)
         q_pi = self.critic(obs, new_act).min(dim=1).values
         actor_loss = (alpha[:, None] * log_pi - q_pi).mean(-1)
         if self.l2c2 is not None:
+            assert l2c2_weight is not None
             actor_loss = actor_loss + self.l2c2.policy_penalty(l2c2_weight, mean[0], log_std[0], mean[1], log_std[1])
         return actor_loss, log_pi
 
@@ -286,7 +289,7 @@ class Learner:
         """One optimiser step on ``loss`` (summed over the active members), its gradient into ``inputs`` only when
         given."""
         optimizer.zero_grad(set_to_none=True)
-        loss.backward(inputs=inputs)
+        loss.backward(inputs=inputs)  # type: ignore[no-untyped-call]  # torch leaves Tensor.backward untyped
         optimizer.step(active=step_mask)
 
     def _temperature_and_targets(self, obs: torch.Tensor, log_pi: torch.Tensor,
@@ -294,7 +297,7 @@ class Learner:
                                  step_mask: torch.Tensor | None) -> TemperatureLosses:
         """The temperature step (eq. 8 or 10; for slack members also Δ, eq. 12) on the detached ln π of the batch,
         then the target networks' update."""
-        temp = self._temperature_losses(obs, log_pi)
+        temp: TemperatureLosses = self._temperature_losses(obs, log_pi)
         self._step(self.temperature_opt, masked_sum(temp.objective), step_mask)
         self.target_update.update(active=step_mask)
         return temp

@@ -5,7 +5,6 @@ condition (the Fixed impedance of the variable-impedance task)."""
 from __future__ import annotations
 
 import hashlib
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,16 +13,16 @@ import pandas as pd
 
 from slackrl.conditions import BASELINE_METHOD, TestCondition, check_conditions
 from slackrl.config import SQUASHES, check_choice
-from slackrl.store import results
 from slackrl.errors import ConfigError, DatabasePathError, SlackrlError
 from slackrl.evaluation.episodes import EvalRequest, batch_requests
+from slackrl.experiments import baseline_config, check_seeds, config_hash
+from slackrl.records import RunFailed, RunRecord, TaskFacts, TestFailed, TestSetDone
+from slackrl.store import StoreWriter, connect, results
 from slackrl.store.filesystem import check_local_database
 from slackrl.sweep.executors import connect_backend, make_executor
-from slackrl.experiments import baseline_config, check_seeds, config_hash
-from slackrl.records import Record, TaskFacts
+from slackrl.sweep.scheduler import positive_option
+from slackrl.train.devices import default_workers, resolve_device
 from slackrl.train.envs import task_conditions
-from slackrl.sweep.scheduler import default_workers, positive_option, resolve_device
-from slackrl.store import StoreWriter, connect
 
 
 @dataclass
@@ -214,14 +213,14 @@ def _test(writer: StoreWriter, db: str, experiment: str | None, episodes: int | 
 
     policies = {r.run_id: r.policy_path for r in requests}
 
-    def write(records: list[Record]) -> None:
+    def write(records: list[RunRecord]) -> None:
         records = [unusable_as_failed(r, policies.get(r.run_id, "")) for r in records]
         writer.write(records)
         for r in records:
-            if r.kind == "test_set":
-                summary.tested.append((r.run_id, r.payload["kind"]))
-            elif r.kind in ("test_failed", "failed"):
-                summary.errors[r.run_id] = r.payload.get("error", "")
+            if isinstance(r, TestSetDone):
+                summary.tested.append((r.run_id, r.kind))
+            elif isinstance(r, (TestFailed, RunFailed)):
+                summary.errors[r.run_id] = r.error
 
     try:
         executor.run(jobs, write)
@@ -230,17 +229,16 @@ def _test(writer: StoreWriter, db: str, experiment: str | None, episodes: int | 
     return summary
 
 
-def unusable_as_failed(record: Record, policy_path: str) -> Record:
-    """A test set with a non-finite return becomes that run's ``test_failed`` record with the reason (nothing of it is
-    stored; the other runs' test sets are); any other record stays as it is."""
-    if record.kind != "test_set":
+def unusable_as_failed(record: RunRecord, policy_path: str) -> RunRecord:
+    """A test set with a non-finite return becomes that run's failed test with the reason (nothing of it is stored;
+    the other runs' test sets are); any other record stays as it is."""
+    if not isinstance(record, TestSetDone):
         return record
-    for episode, (episode_return, *_) in enumerate(record.payload["rows"]):
+    for episode, (episode_return, *_) in enumerate(record.rows):
         if not math.isfinite(float(episode_return)):
             where = f"policy file {policy_path}" if policy_path else f"run {record.run_id}"
-            return Record("test_failed", record.run_id, {
-                "error": f"{where}: test episode {episode} of its {record.payload['kind']} test returned"
-                         f" {episode_return}: not stored"})
+            return TestFailed(record.run_id, error=f"{where}: test episode {episode} of its {record.kind} test returned"
+                                                   f" {episode_return}: not stored")
     return record
 
 
@@ -268,14 +266,14 @@ def import_sb3(db: str, model: str | Path, task: str, seed: int, experiment: str
                           f" {task} has {info.obs_dim} and {info.act_dim}")
     conn = connect(db)
     try:
-        names = [r[0] for r in conn.execute("SELECT name FROM experiments ORDER BY name")]
+        known = results.experiments(conn).set_index("name")["config"]
+        names = list(known.index)
         if experiment is None:
             if len(names) != 1:
                 raise ConfigError(f"--import-sb3: name the experiment to add the baseline to with --experiment"
                                   f" ({'known: ' + ', '.join(names) if names else 'the database has none yet'})")
             experiment = names[0]
-        row = conn.execute("SELECT config FROM experiments WHERE name = ?", (experiment,)).fetchone()
-        stored = json.loads(row[0]) if row else {}
+        stored = known.get(experiment, {})
         settings = (stored.get("per_task") or {}).get(task) or {}
         p = settings.get("perturb_p")
         amplitude = settings.get("perturb_amplitude")

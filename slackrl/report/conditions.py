@@ -17,8 +17,8 @@ import pandas as pd
 from slackrl.atomicfile import write_atomic
 from slackrl.conditions import BASELINE_METHOD, STANDARD_KINDS
 from slackrl.report.data import method_order
-from slackrl.revisions import TASK_REVISIONS
 from slackrl.report.style import method_label
+from slackrl.revisions import TASK_REVISIONS
 
 
 @dataclass(frozen=True)

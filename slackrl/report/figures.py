@@ -27,8 +27,8 @@ from matplotlib.ticker import FuncFormatter, MaxNLocator
 
 from slackrl.atomicfile import write_atomic
 from slackrl.report import data as rdata
-from slackrl.report.stats import Interval, min_max_normalize
 from slackrl.report import style
+from slackrl.report.stats import Interval, min_max_normalize
 from slackrl.report.style import REFERENCE_COLOR, method_color
 
 

@@ -25,12 +25,12 @@ from slackrl import __version__
 from slackrl.atomicfile import write_atomic
 from slackrl.experiments import Experiment, load_experiments
 from slackrl.export import export_tables, read_tables
-from slackrl.report import build_report, statistic_frames
+from slackrl.report import build_report, statistic_frames, stats, tables
 from slackrl.report import data as rdata
-from slackrl.report import stats, tables
 from slackrl.report.claims import SCALE, Claim, Verdict, measure_claims
 from slackrl.report.style import method_label
 from slackrl.store import results
+from slackrl.store.source import Database
 
 REPORT_FIGURES = ("fig1_delta_loss", "fig2_returns", "fig3_log_pi", "fig4_test_returns", "fig5_action_norm",
                   "fig6_perturbed_returns", "extra_nu_optimizer", "extra_nu_target")
@@ -105,7 +105,7 @@ def claims_from_shipped_data(folder: str | Path) -> list[str]:
     return claims_section(shipped_data(folder))
 
 
-def ship_data(db: str | Path, data: rdata.ReportData, folder: str | Path) -> list[Path]:
+def ship_data(db: Database, data: rdata.ReportData, folder: str | Path) -> list[Path]:
     """Export the runs, episodes and tests the page is measured on (no checkpoints, no policies) as CSV, with the
     experiment's definition, into ``folder``; return the files written."""
     folder = Path(folder)
@@ -168,7 +168,7 @@ def _seconds(start: str, end: str) -> float:
     return (dt.datetime.fromisoformat(end) - dt.datetime.fromisoformat(start)).total_seconds()
 
 
-def measure_throughput(db: str | Path, data: rdata.ReportData, cores: int) -> Throughput | None:
+def measure_throughput(db: Database, data: rdata.ReportData, cores: int) -> Throughput | None:
     """Member env steps trained per second of wall clock, from the finished runs' start and finish times."""
     finished = data.runs[data.runs["status"] == "finished"]
     if finished.empty or data.episodes.empty:
@@ -314,7 +314,7 @@ def _timing_section(throughput: Throughput | None, studies: dict[str, Experiment
     return lines
 
 
-def write_reproduction(db: str | Path, experiment: str = "paper-tiny", out: str | Path = "REPRODUCTION.md",
+def write_reproduction(db: Database, experiment: str = "paper-tiny", out: str | Path = "REPRODUCTION.md",
                        docs: str | Path = "docs", config: str | Path | None = None, cores: int | None = None,
                        reps: int = stats.DEFAULT_REPS, studies: Sequence[str] = ("paper-small", "paper"),
                        data_dir: str | Path | None = None,

@@ -17,9 +17,9 @@ from slackrl.store.db import atomic, connect, now
 
 HEARTBEAT_EVERY = 60.0
 """Seconds between two refreshes (a fifteenth of the time after which a heartbeat counts as stale)."""
-
 STALE_HEARTBEAT = dt.timedelta(minutes=15)
-"""A running run whose driver is on another host and has not beaten for this long counts as abandoned."""
+"""A heartbeat older than this marks its driver gone (when its pid cannot be checked): a running run whose driver is
+on another host and has not beaten for this long counts as abandoned."""
 
 
 def owner_alive(owner: str | None, heartbeat_at: str | None) -> bool:
@@ -29,9 +29,11 @@ def owner_alive(owner: str | None, heartbeat_at: str | None) -> bool:
     host, _, pid = owner.rpartition(":")
     if host == socket.gethostname() and pid.isdigit():
         return pid_alive(int(pid))
+    if heartbeat_at is None:
+        return False
     try:
         return dt.datetime.now(dt.timezone.utc) - dt.datetime.fromisoformat(heartbeat_at) < STALE_HEARTBEAT
-    except (TypeError, ValueError):  # no heartbeat, or not a time
+    except (TypeError, ValueError):  # not a time
         return False
 
 
@@ -46,11 +48,11 @@ def pid_alive(pid: int) -> bool:
     return True
 
 
-def beat(conn, owner: str) -> int:
+def beat(conn: sqlite3.Connection, owner: str) -> int:
     """Stamp every running run of ``owner`` with the current time; how many."""
     with atomic(conn):
-        return conn.execute("UPDATE runs SET heartbeat_at = ? WHERE owner = ? AND status = 'running'",
-                            (now(), owner)).rowcount
+        return int(conn.execute("UPDATE runs SET heartbeat_at = ? WHERE owner = ? AND status = 'running'",
+                                (now(), owner)).rowcount)
 
 
 class Heartbeat:
@@ -78,7 +80,7 @@ class Heartbeat:
             self._thread.start()
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout=30)

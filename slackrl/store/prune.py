@@ -69,19 +69,19 @@ class PrunePlan:
         return ", ".join([count(len(self.runs), "run"), count(len(self.configs), "config"), count(len(self.files), "file")])
 
 
-def _entry(path: str | os.PathLike) -> str:
+def _entry(path: str | os.PathLike[str]) -> str:
     """One spelling of a directory entry: its folder resolved, its own name not (a link is the link, not its
     target, so deleting it removes only the entry)."""
     folder, name = os.path.split(os.path.abspath(path))
     return os.path.join(os.path.realpath(folder), name)
 
 
-def _is_entry(path: str | os.PathLike) -> bool:
+def _is_entry(path: str | os.PathLike[str]) -> bool:
     """A regular file or a link (whatever it points to: only the link would go), not a folder or a device."""
     return os.path.islink(path) or os.path.isfile(path)
 
 
-def _file_pattern(prefix: str) -> re.Pattern:
+def _file_pattern(prefix: str) -> re.Pattern[str]:
     """Names of this database's policy and checkpoint files (and their half-written temporaries): run id in group 1."""
     p = re.escape(prefix)
     return re.compile(rf"^(?:{p}run-(\d+)(?:-ep\d+)?\.pt|\.{p}run-(\d+)(?:-ep\d+)?\.pt\.\d+\.tmp)$")

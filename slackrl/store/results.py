@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import sqlite3
 from pathlib import Path
+from typing import Any, Iterable
 
 import pandas as pd
 
@@ -22,7 +23,7 @@ LATEST_CONFIG = ("SELECT c.config_id FROM experiment_configs c WHERE c.experimen
                  " ORDER BY c.train_order DESC LIMIT 1")
 
 
-def _query(db: str | Path | sqlite3.Connection, sql: str, params: tuple) -> pd.DataFrame:
+def _query(db: str | Path | sqlite3.Connection, sql: str, params: tuple[Any, ...]) -> pd.DataFrame:
     conn = open_existing(db)
     try:
         return pd.read_sql_query(sql, conn, params=params)
@@ -32,7 +33,7 @@ def _query(db: str | Path | sqlite3.Connection, sql: str, params: tuple) -> pd.D
 
 
 def _where(db: str | Path | sqlite3.Connection, experiment: str | None, latest_only: bool,
-           config_hash: str | None, alias: str = "r") -> tuple[str, tuple]:
+           config_hash: str | None, alias: str = "r") -> tuple[str, tuple[Any, ...]]:
     clauses, params = [], []
     if experiment is not None:
         clauses.append(f"{alias}.experiment = ?")
@@ -58,7 +59,7 @@ def resolve_config_hash(db: str | Path | sqlite3.Connection, experiment: str | N
     matches = [h for h in known if h.startswith(prefix.lower())] if prefix else []
     where = f" of experiment '{experiment}'" if experiment else ""
     if len(matches) == 1:
-        return matches[0]
+        return str(matches[0])
     if len(matches) > 1:
         raise ConfigError(f"--config-hash {prefix}: matches {len(matches)} configs{where}; give more digits")
     listing = ", ".join(known) if known else "none"
@@ -166,6 +167,17 @@ def traces(db: str | Path | sqlite3.Connection, experiment: str | None = None, l
     ).astype({"value": float})
 
 
+def test_set_span(db: str | Path | sqlite3.Connection, run_ids: Iterable[int]) -> tuple[str | None, str | None]:
+    """When the first and the last test set of these runs were stored (ISO 8601; None, None when they have none)."""
+    ids = [int(r) for r in run_ids]
+    if not ids:
+        return None, None
+    frame = _query(db, f"SELECT MIN(created_at) AS first, MAX(created_at) AS last FROM test_sets WHERE run_id IN"
+                       f" ({', '.join('?' * len(ids))})", tuple(ids))
+    first, last = frame.iloc[0]
+    return (first if isinstance(first, str) else None), (last if isinstance(last, str) else None)
+
+
 def experiments(db: str | Path | sqlite3.Connection) -> pd.DataFrame:
     """name, description, config (dict), created_at, updated_at of every experiment."""
     frame = _query(db, "SELECT name, description, config, created_at, updated_at FROM experiments ORDER BY name", ())
@@ -200,14 +212,3 @@ def config_runs(db: str | Path | sqlite3.Connection, experiment: str | None = No
         f" ON c.config_id = cr.config_id {where} ORDER BY c.experiment, c.config_id, cr.run_id",
         params,
     )
-
-
-def test_set_span(db: str | Path | sqlite3.Connection, run_ids: list[int]) -> tuple[str | None, str | None]:
-    """When the first and the last test set of ``run_ids`` were stored (ISO times; None, None without any)."""
-    if not run_ids:
-        return None, None
-    marks = ", ".join("?" * len(run_ids))
-    frame = _query(db, f"SELECT MIN(created_at) AS first, MAX(created_at) AS last FROM test_sets WHERE run_id IN ({marks})",
-                   tuple(run_ids))
-    first, last = (frame.iloc[0][c] for c in ("first", "last"))
-    return (None if pd.isna(first) else str(first)), (None if pd.isna(last) else str(last))

@@ -1,6 +1,6 @@
 """The single writer: registers runs and applies trainer records to the database.
 
-Only the driver process holds a StoreWriter; workers only emit :class:`~slackrl.records.Record`.
+Only the driver process holds a StoreWriter; workers only emit the records of :mod:`slackrl.records`.
 """
 
 from __future__ import annotations
@@ -16,15 +16,28 @@ import warnings
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
-from typing import Callable, Iterable, Mapping, Sequence
+from typing import Any, Iterable, Mapping, Sequence
 
 from slackrl import __version__
 from slackrl.artifacts import owned_by_run, policy_path, run_checkpoints
 from slackrl.atomicfile import write_atomic
 from slackrl.errors import SlackrlError, SlackrlWarning
 from slackrl.experiments import Experiment, RunSpec, config_hash
-from slackrl.records import Record, TaskFacts
+from slackrl.records import (
+    RECORD_TYPES,
+    CheckpointSaved,
+    EpisodeEnded,
+    RunFailed,
+    RunFinished,
+    RunInterrupted,
+    RunRecord,
+    RunStarted,
+    TaskFacts,
+    TestFailed,
+    TestSetDone,
+)
 from slackrl.store.db import atomic, now
+from slackrl.store.heartbeat import owner_alive
 
 EPISODE_COLUMNS = (
     "episode", "env_step", "episode_return", "length", "log_pi", "action_norm", "alpha", "delta",
@@ -63,13 +76,26 @@ class RunRow:
     checkpoint_episode: int | None
 
 
+@dataclass(frozen=True)
+class Claim:
+    """What :meth:`StoreWriter.claim` took, and why it left the other runs."""
+
+    runs: list[RunRow]
+    """The runs now owned by the claiming driver (status 'running')."""
+    skipped_finished: int = 0
+    skipped_failed: int = 0
+    """Failed runs, left without ``retry_failed``."""
+    busy_elsewhere: int = 0
+    """Runs a live driver is training."""
+
+
 def _finite_or_none(value: float | int | None) -> float | int | None:
     if value is None or (isinstance(value, float) and not math.isfinite(value)):
         return None
     return value
 
 
-def _optional_floats(values: Sequence, count: int) -> list[float | None]:
+def _optional_floats(values: Sequence[Any], count: int) -> list[float | None]:
     """``count`` optional columns from the given values: floats, None where absent, None or not finite."""
     padded = [*values, *[None] * count][:count]
     return [None if v is None else _finite_or_none(float(v)) for v in padded]
@@ -163,7 +189,7 @@ class StoreWriter:
                                          " config_hash = ?", (experiment, config_hash)).fetchone()
         return int(config_id)
 
-    def register_imported(self, experiment: str, resolved: Mapping, policy_path: str, facts: TaskFacts) -> int:
+    def register_imported(self, experiment: str, resolved: Mapping[str, Any], policy_path: str, facts: TaskFacts) -> int:
         """Store a model trained elsewhere (an SB3 baseline) as a finished run of ``experiment`` with origin
         'imported', belonging to no config; ``resolved`` holds task, method, seed and where it came from. Return
         its run id (the same one when the same model is imported again)."""
@@ -175,7 +201,7 @@ class StoreWriter:
                 " (?, '', ?, ?, ?)", (experiment, json.dumps({"name": experiment, "tasks": [resolved["task"]]}), stamp, stamp))
             return self._finished_run(experiment, resolved, digest, facts, policy_path, "imported")
 
-    def register_baseline(self, experiment: str, resolved: Mapping, facts: TaskFacts | None,
+    def register_baseline(self, experiment: str, resolved: Mapping[str, Any], facts: TaskFacts | None,
                           alongside: Iterable[int] = ()) -> int:
         """The finished run that holds a baseline condition's tests for one seed of a task (method 'fixed':
         nothing trains, no policy), ``resolved`` its config (:func:`slackrl.experiments.baseline_config`); found
@@ -188,7 +214,7 @@ class StoreWriter:
                 " experiment_config_runs WHERE run_id = ?", [(run_id, int(other)) for other in alongside])
         return run_id
 
-    def _finished_run(self, experiment: str, resolved: Mapping, digest: str, facts: TaskFacts | None,
+    def _finished_run(self, experiment: str, resolved: Mapping[str, Any], digest: str, facts: TaskFacts | None,
                       policy: str | None, origin: str) -> int:
         """Insert a run that is finished when registered (unless it is known already); its id."""
         stamp = now()
@@ -219,6 +245,36 @@ class StoreWriter:
                 return int(row[0])
         return None
 
+    def claim(self, rows: Sequence[RunRow], owner: str, retry_failed: bool = False) -> Claim:
+        """Atomically take for ``owner`` every run of ``rows`` that needs training and nobody live is training: not
+        finished, not failed (unless ``retry_failed``), not running under a live owner (:func:`owner_alive`)."""
+        claimed, finished, failed, busy = [], 0, 0, 0
+        with atomic(self.conn):
+            for row in rows:
+                status, run_owner, heartbeat, ckpt, ckpt_ep = self.conn.execute(
+                    "SELECT status, owner, heartbeat_at, checkpoint_path, checkpoint_episode FROM runs WHERE run_id = ?",
+                    (row.run_id,),
+                ).fetchone()
+                if status == "finished":
+                    finished += 1
+                    continue
+                if status == "failed" and not retry_failed:
+                    failed += 1
+                    continue
+                if status == "running" and owner_alive(run_owner, heartbeat):
+                    busy += 1
+                    continue
+                if ckpt and not Path(ckpt).exists() and status == "failed":
+                    ckpt = None  # --retry-failed of a run whose checkpoint is gone: train from scratch
+                    self.conn.execute("UPDATE runs SET checkpoint_path = NULL, checkpoint_episode = NULL"
+                                      " WHERE run_id = ?", (row.run_id,))
+                self.conn.execute(
+                    "UPDATE runs SET status = 'running', owner = ?, heartbeat_at = ?, error = NULL WHERE run_id = ?",
+                    (owner, now(), row.run_id),
+                )
+                claimed.append(RunRow(row.run_id, row.spec, "running", ckpt, ckpt_ep))
+        return Claim(claimed, finished, failed, busy)
+
     def release(self, run_ids: Iterable[int], status: str = "interrupted", error: str | None = None) -> None:
         """Return still-running runs to a resumable state (Ctrl-C, a dead worker)."""
         with atomic(self.conn):
@@ -231,7 +287,8 @@ class StoreWriter:
 
     def outcome(self, run_id: int) -> tuple[str, str | None]:
         """(status, error) of a run as stored: what a summary of the sweep reports."""
-        return self.conn.execute("SELECT status, error FROM runs WHERE run_id = ?", (run_id,)).fetchone()
+        status, error = self.conn.execute("SELECT status, error FROM runs WHERE run_id = ?", (run_id,)).fetchone()
+        return str(status), (None if error is None else str(error))
 
     # ------------------------------------------------------------ tests
     def has_test_set(self, run_id: int, kind: str, p: float, amplitude: float, episodes: int,
@@ -244,7 +301,7 @@ class StoreWriter:
         ).fetchone()
         return row is not None
 
-    def add_test_set(self, run_id: int, kind: str, p: float, amplitude: float, rows: Sequence[tuple],
+    def add_test_set(self, run_id: int, kind: str, p: float, amplitude: float, rows: Sequence[tuple[Any, ...]],
                      perturb_squash: str = "", metrics: Sequence[Mapping[str, float]] = (),
                      traces: Mapping[int, Mapping[str, Sequence[float]]] | None = None) -> int:
         """Store one complete test set: ``rows`` are (episode_return, length, action_norm[, log_pi[, entropy[,
@@ -260,7 +317,8 @@ class StoreWriter:
                 " VALUES (?, ?, ?, ?, ?, ?, ?)",
                 (run_id, kind, p, amplitude, len(rows), now(), perturb_squash),
             )
-            test_set_id = int(cur.lastrowid)
+            test_set_id = cur.lastrowid
+            assert test_set_id is not None  # an INSERT always sets it
             self.conn.executemany(
                 "INSERT INTO test_episodes (test_set_id, episode, episode_return, length, action_norm, log_pi, entropy,"
                 " sampled_log_pi) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
@@ -281,34 +339,41 @@ class StoreWriter:
         return test_set_id
 
     # ------------------------------------------------------------ records
-    def write(self, records: Sequence[Record]) -> None:
+    def write(self, records: Sequence[RunRecord]) -> None:
         """Apply a batch of records in one transaction."""
         if not records:
             return
         self._unlink_after_commit = []
-        handlers = self._handlers()
         with atomic(self.conn):
             for record in records:
-                if record.kind not in handlers:
-                    raise ValueError(f"record kind {record.kind!r}: expected one of {', '.join(handlers)}")
-                handlers[record.kind](record)
+                self._apply(record)
         # files go only once the database no longer names them (a crash before COMMIT keeps them)
         for run_id, path in dict.fromkeys(self._unlink_after_commit):
             self._remove_run_file(run_id, path)
         self._unlink_after_commit = []
 
-    def _handlers(self) -> dict[str, Callable[[Record], None]]:
-        """Record kind -> what applying it does (the kinds :class:`slackrl.records.Record` lists)."""
-        return {
-            "started": self._on_started,
-            "episode": self._on_episode,
-            "checkpoint": self._on_checkpoint,
-            "finished": self._on_finished,
-            "failed": self._on_failed,
-            "interrupted": self._on_interrupted,
-            "test_set": self._on_test_set,
-            "test_failed": self._on_test_failed,
-        }
+    def _apply(self, record: RunRecord) -> None:
+        """What one record does to the database."""
+        match record:
+            case RunStarted():
+                self._on_started(record)
+            case EpisodeEnded():
+                self._on_episode(record)
+            case CheckpointSaved():
+                self._on_checkpoint(record)
+            case RunFinished():
+                self._on_finished(record)
+            case RunFailed():
+                self._on_failed(record)
+            case RunInterrupted():
+                self._on_interrupted(record)
+            case TestSetDone():
+                self._on_test_set(record)
+            case TestFailed():
+                pass  # reported to the user by the eval driver; nothing is stored
+            case _:
+                raise ValueError(f"not a record: {type(record).__name__} (expected one of"
+                                 f" {', '.join(t.__name__ for t in RECORD_TYPES.values())})")
 
     def _remove_run_file(self, run_id: int, path: str) -> None:
         """Delete one of the run's own files; warn and keep anything else."""
@@ -320,55 +385,55 @@ class StoreWriter:
         warnings.warn(f"run {run_id}: left {path} in place: the database names it, but it is not one of this run's"
                       f" own files in {where}", SlackrlWarning, stacklevel=3)
 
-    def _on_started(self, record: Record) -> None:
-        resumed = record.payload.get("resumed_from_episode")
+    def _on_started(self, record: RunStarted) -> None:
+        resumed = record.resumed_from_episode
         # rows after the checkpoint are replaced by the resumed run; a fresh start replaces them all
         self.conn.execute("DELETE FROM episodes WHERE run_id = ? AND episode >= ?", (record.run_id, resumed or 0))
-        if "checkpoint" in record.payload:
-            # the run's checkpoint is again the one it started from (a retried job may start from an older one
-            # than the database last recorded: that one no longer matches the rows kept)
-            start = record.payload["checkpoint"]
-            self._resumed_from[record.run_id] = start
-            (old,) = self.conn.execute("SELECT checkpoint_path FROM runs WHERE run_id = ?", (record.run_id,)).fetchone()
-            self.conn.execute("UPDATE runs SET checkpoint_path = ?, checkpoint_episode = ? WHERE run_id = ?",
-                              (start, resumed if start else None, record.run_id))
-            if old and old != start:
-                self._unlink_after_commit.append((record.run_id, old))
+        # the run's checkpoint is again the one it started from (a retried job may start from an older one
+        # than the database last recorded: that one no longer matches the rows kept)
+        start = record.checkpoint
+        self._resumed_from[record.run_id] = start
+        (old,) = self.conn.execute("SELECT checkpoint_path FROM runs WHERE run_id = ?", (record.run_id,)).fetchone()
+        self.conn.execute("UPDATE runs SET checkpoint_path = ?, checkpoint_episode = ? WHERE run_id = ?",
+                          (start, resumed if start else None, record.run_id))
+        if old and old != start:
+            self._unlink_after_commit.append((record.run_id, old))
         self.conn.execute(
             "UPDATE runs SET status = 'running', started_at = COALESCE(started_at, ?), heartbeat_at = ?,"
             " error = NULL, precision = COALESCE(?, precision), compile = COALESCE(?, compile), node = COALESCE(?, node)"
             " WHERE run_id = ?",
-            (now(), now(), record.payload.get("precision"), record.payload.get("compile"), record.payload.get("node"),
-             record.run_id),
+            (now(), now(), record.precision, record.compile, record.node, record.run_id),
         )
 
-    def _on_episode(self, record: Record) -> None:
-        values = [_finite_or_none(record.payload.get(c)) for c in EPISODE_COLUMNS]
-        values[EPISODE_COLUMNS.index("episode_return")] = record.payload["episode_return"]
+    def _on_episode(self, record: EpisodeEnded) -> None:
+        values = [_finite_or_none(getattr(record, c)) for c in EPISODE_COLUMNS]
+        values[EPISODE_COLUMNS.index("episode_return")] = record.episode_return
         self.conn.execute(
             f"INSERT OR REPLACE INTO episodes (run_id, {', '.join(EPISODE_COLUMNS)}) VALUES"
             f" ({', '.join('?' * (len(EPISODE_COLUMNS) + 1))})",
             (record.run_id, *values),
         )
 
-    def _on_checkpoint(self, record: Record) -> None:
+    def _on_checkpoint(self, record: CheckpointSaved) -> None:
         row = self.conn.execute("SELECT checkpoint_path FROM runs WHERE run_id = ?", (record.run_id,)).fetchone()
         self.conn.execute(
             "UPDATE runs SET checkpoint_path = ?, checkpoint_episode = ? WHERE run_id = ?",
-            (record.payload["path"], record.payload["episode"], record.run_id),
+            (record.path, record.episode, record.run_id),
         )
         old = row[0] if row else None
         # superseded; the file the run started from stays until it finishes, for a retried job to start from
-        if old and old != record.payload["path"] and old != self._resumed_from.get(record.run_id):
+        if old and old != record.path and old != self._resumed_from.get(record.run_id):
             self._unlink_after_commit.append((record.run_id, old))
 
-    def _write_policy(self, record: Record) -> str | None:
-        """Write the policy that travelled inside a ``finished`` record; its path, or None after marking the run failed
+    def _write_policy(self, record: RunFinished) -> str | None:
+        """Write the policy that travelled inside a finished record; its path, or None after marking the run failed
         (its checkpoints stay: ``--retry-failed`` resumes from the last one). A record without bytes names a file
         its trainer wrote itself."""
-        data = record.payload.get("policy")
+        data = record.policy
         if data is None:
-            return record.payload["policy_path"]
+            if record.policy_path is None:
+                raise ValueError(f"finished record of run {record.run_id} carries neither a policy nor its path")
+            return record.policy_path
         path = policy_path(self.results_dir if self.results_dir is not None else "results", self.file_prefix,
                            record.run_id).absolute()
         try:
@@ -376,12 +441,12 @@ class StoreWriter:
                 raise TypeError(f"policy is a {type(data).__name__}, not bytes")
             write_atomic(path, data)
         except (OSError, TypeError, SlackrlError) as exc:  # SlackrlError: a policies/ folder planted as a link
-            self._on_failed(Record("failed", record.run_id, {
-                "error": f"trained, but its policy could not be written to {path}: {getattr(exc, 'strerror', None) or exc}"}))
+            self._on_failed(RunFailed(record.run_id, error=f"trained, but its policy could not be written to {path}:"
+                                                           f" {getattr(exc, 'strerror', None) or exc}"))
             return None
         return str(path)
 
-    def _on_finished(self, record: Record) -> None:
+    def _on_finished(self, record: RunFinished) -> None:
         policy = self._write_policy(record)
         if policy is None:
             return
@@ -403,30 +468,25 @@ class StoreWriter:
             (record.run_id, p) for p in dict.fromkeys(known) if kept is None or _resolved(p) != kept
         )
 
-    def _on_failed(self, record: Record) -> None:
+    def _on_failed(self, record: RunFailed) -> None:
         self.conn.execute(
             "UPDATE runs SET status = 'failed', error = ?, owner = NULL, finished_at = ? WHERE run_id = ?"
             " AND status != 'finished'",
-            (record.payload.get("error", "unknown error"), now(), record.run_id),
+            (record.error, now(), record.run_id),
         )
-        if record.payload.get("checkpoint_unreachable"):  # nothing to resume from: --retry-failed starts over
+        if record.checkpoint_unreachable:  # nothing to resume from: --retry-failed starts over
             self.conn.execute("UPDATE runs SET checkpoint_path = NULL, checkpoint_episode = NULL WHERE run_id = ?"
                               " AND status = 'failed'", (record.run_id,))
 
-    def _on_test_set(self, record: Record) -> None:
-        p = record.payload
-        squash = p.get("perturb_squash", "")
-        if not self.has_test_set(record.run_id, p["kind"], p["p"], p["amplitude"], len(p["rows"]), squash):
-            self.add_test_set(record.run_id, p["kind"], p["p"], p["amplitude"], p["rows"], squash,
-                              p.get("metrics", ()), p.get("traces"))
+    def _on_test_set(self, record: TestSetDone) -> None:
+        r = record
+        if not self.has_test_set(r.run_id, r.kind, r.p, r.amplitude, len(r.rows), r.perturb_squash):
+            self.add_test_set(r.run_id, r.kind, r.p, r.amplitude, r.rows, r.perturb_squash, r.metrics, r.traces)
 
-    def _on_test_failed(self, record: Record) -> None:
-        return None  # reported to the user by the eval driver; nothing is stored
-
-    def _on_interrupted(self, record: Record) -> None:
+    def _on_interrupted(self, record: RunInterrupted) -> None:
         self.conn.execute(
             "UPDATE runs SET status = 'interrupted', owner = NULL, error = ? WHERE run_id = ? AND status = 'running'",
-            (record.payload.get("error", "interrupted"), record.run_id),
+            (record.error, record.run_id),
         )
 
 

@@ -8,56 +8,33 @@ one exists. A second driver on the same database only takes runs nobody live is 
 from __future__ import annotations
 
 import math
-import sqlite3
 import uuid
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
 
-import torch
-
+from slackrl.algo.temperature import check_delta_bar
 from slackrl.conditions import check_conditions
 from slackrl.config import BOX_ONLY_FIELDS, BOX_ONLY_TEST_SETTINGS, DISCRETE_ONLY_FIELDS
+from slackrl.errors import ConfigError
 from slackrl.experiments import Experiment
-from slackrl.train.envs import TaskInfo, check_task, task_conditions, task_info
-from slackrl.errors import ConfigError, did_you_mean
+from slackrl.records import RunFailed, RunFinished, RunRecord, TaskFacts
 from slackrl.storage import check_storage_folder, place_marker
-from slackrl.sweep.executors import connect_backend, make_executor
-from slackrl.records import Record, TaskFacts
-from slackrl.store import StoreWriter, atomic, connect
-from slackrl.store.db import now
+from slackrl.store import StoreWriter, connect
 from slackrl.store.filesystem import check_local_database
 from slackrl.store.heartbeat import STALE_HEARTBEAT, Heartbeat, owner_alive  # noqa: F401 (both are read from here)
 from slackrl.store.writer import RunRow, owner_id
-from slackrl.algo.temperature import check_delta_bar
-from slackrl.train.runtime import thread_plan, usable_cpus
+from slackrl.sweep.executors import connect_backend, make_executor
+from slackrl.train.devices import default_workers, resolve_device
+from slackrl.train.envs import TaskInfo, check_task, task_conditions, task_info, task_revision
+from slackrl.train.runtime import thread_plan
 from slackrl.train.trainer import GroupSpec, MemberSpec
-
-DEVICES = ("cpu", "cuda", "auto")
-
-
-def resolve_device(device: str) -> str:
-    """'auto' → 'cuda' when available, else 'cpu'; ConfigError for unknown names or a missing GPU."""
-    if device not in DEVICES and not device.startswith("cuda:"):
-        raise ConfigError(f"--device {device!r}: expected one of {', '.join(DEVICES)}{did_you_mean(device, DEVICES)}")
-    if device == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise ConfigError(f"--device {device}: no CUDA device is available (torch {torch.__version__})")
-    return device
 
 
 def default_group_size(device: str) -> int:
     """Members per group: small on CPU (the per-core cost barely changes with M), large on a GPU."""
     return 24 if device.startswith("cuda") else 6
-
-
-def default_workers(device: str) -> int:
-    """Worker processes: one per usable CPU (affinity mask, cgroup quota, Slurm) on CPU, one per GPU otherwise."""
-    if device.startswith("cuda"):
-        return max(torch.cuda.device_count(), 1)
-    return usable_cpus().cpus
 
 
 def worker_threads(backend: str, workers: int, device: str, override: int | None = None) -> tuple[int, str]:
@@ -181,46 +158,17 @@ def positive_option(flag: str, value: int | None, default: int) -> int:
     return value
 
 
-def claim_runs(conn: sqlite3.Connection, rows: Sequence[RunRow], owner: str, retry_failed: bool,
-               summary: SweepSummary) -> list[RunRow]:
-    """Atomically take every run that needs training and nobody live is training."""
-    claimed = []
-    with atomic(conn):
-        for row in rows:
-            status, run_owner, heartbeat, ckpt, ckpt_ep = conn.execute(
-                "SELECT status, owner, heartbeat_at, checkpoint_path, checkpoint_episode FROM runs WHERE run_id = ?",
-                (row.run_id,),
-            ).fetchone()
-            if status == "finished":
-                summary.skipped_finished += 1
-                continue
-            if status == "failed" and not retry_failed:
-                summary.skipped_failed += 1
-                continue
-            if status == "running" and owner_alive(run_owner, heartbeat):
-                summary.busy_elsewhere += 1
-                continue
-            if ckpt and not Path(ckpt).exists() and status == "failed":
-                ckpt = None  # --retry-failed of a run whose checkpoint is gone: train from scratch
-                conn.execute("UPDATE runs SET checkpoint_path = NULL, checkpoint_episode = NULL WHERE run_id = ?", (row.run_id,))
-            conn.execute(
-                "UPDATE runs SET status = 'running', owner = ?, heartbeat_at = ?, error = NULL WHERE run_id = ?",
-                (owner, now(), row.run_id),
-            )
-            claimed.append(RunRow(row.run_id, row.spec, "running", ckpt, ckpt_ep))
-    return claimed
-
-
 def run_experiment(
     experiment: Experiment,
     db_path: str,
     options: SweepOptions,
-    on_records: Callable[[list[Record]], None] | None = None,
+    on_records: Callable[[list[RunRecord]], None] | None = None,
     on_plan: Callable[[list[RunRow]], None] | None = None,
     on_layout: Callable[[str], None] | None = None,
 ) -> SweepSummary:
     """Train every unfinished run of ``experiment``; records are written to ``db_path`` as they arrive.
     ``on_layout`` hears how the work is laid out (workers × torch threads, and what set the thread count)."""
+    experiment = experiment.with_task_facts(task_revision, task_conditions)
     task_facts = validate_experiment(experiment)
     device = resolve_device(options.device)
     check_local_database(db_path, options.allow_network_db)
@@ -240,8 +188,11 @@ def run_experiment(
     try:
         rows = writer.register(experiment, experiment.runs(), task_facts)
         summary.total = len(rows)
-        claimed = claim_runs(conn, rows, owner_id(), options.retry_failed, summary)
+        claim = writer.claim(rows, owner_id(), options.retry_failed)
+        claimed = claim.runs
         summary.trained = [r.run_id for r in claimed]
+        summary.skipped_finished, summary.skipped_failed = claim.skipped_finished, claim.skipped_failed
+        summary.busy_elsewhere = claim.busy_elsewhere
         if on_plan:
             on_plan(claimed)
         groups = plan_groups(claimed, group_size, str(storage), options.file_prefix, sweep)
@@ -251,12 +202,12 @@ def run_experiment(
             on_layout(layout)
         executor = make_executor(options.backend, workers, device, threads, options.address)
 
-        def write(records: list[Record]) -> None:
+        def write(records: list[RunRecord]) -> None:
             writer.write(records)
             for record in records:  # what the writer stored: a finished run whose policy was lost is failed
-                if record.kind in ("finished", "failed"):
+                if isinstance(record, (RunFinished, RunFailed)):
                     status, error = writer.outcome(record.run_id)
-                    if status == "finished" and record.kind == "finished":
+                    if status == "finished" and isinstance(record, RunFinished):
                         summary.finished.append(record.run_id)
                     elif status == "failed":
                         summary.failed[record.run_id] = error or ""

@@ -14,14 +14,14 @@ before quoting them as the paper's.
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 import torch
 
 from slackrl.algo.optim.adaterm import dof_step, robust_weight
-from slackrl.algo.targets import load_statistics
 from slackrl.algo.optim.base import member_medians, stat_mean, stat_shape
+from slackrl.algo.targets import load_statistics
 
 
 class ATSoftTarget:
@@ -161,9 +161,9 @@ class ATSoftTarget:
         """Per member, the median ν over its critics' parameter tensors."""
         return member_medians(self.dof)
 
-    def state_dict(self) -> dict:
+    def state_dict(self) -> dict[str, Any]:
         """Copies of σ² (like each target tensor) and ν (statistic shape), member axis first."""
         return {"sigma2": [s.clone() for s in self.sigma2], "dof": [d.clone() for d in self.dof]}
 
-    def load_state_dict(self, state: dict) -> None:
+    def load_state_dict(self, state: dict[str, Any]) -> None:
         load_statistics(state, (("sigma2", self.sigma2), ("dof", self.dof)))
