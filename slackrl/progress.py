@@ -1,6 +1,10 @@
-"""The live view of a sweep: a rich progress bar over every claimed run's budget, and the final summary."""
+"""The live view of a sweep: a rich progress bar over every claimed run's budget (on a terminal), plain progress
+lines at a steady interval and per finished run (in a log, CI or a batch job), and the final summary."""
 
 from __future__ import annotations
+
+import time
+from typing import Callable
 
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
@@ -10,20 +14,39 @@ from slackrl.sweep.scheduler import SweepSummary
 from slackrl.store.writer import RunRow
 
 
-class SweepProgress:
-    """Advances by env steps (or episodes, for episode budgets) as records arrive."""
+LINE_INTERVAL_S = 30.0
+"""Seconds between two plain progress lines when the output is not a terminal."""
 
-    def __init__(self, console: Console, enabled: bool = True) -> None:
+
+def _fmt_duration(seconds: float) -> str:
+    seconds = int(round(seconds))
+    return f"{seconds // 3600}h{seconds // 60 % 60:02d}m" if seconds >= 3600 else f"{seconds // 60}m{seconds % 60:02d}s"
+
+
+class SweepProgress:
+    """Advances by env steps (or episodes, for episode budgets) as records arrive.
+
+    On a terminal: a rich progress bar. Otherwise (``make demo > log``, CI, Slurm) one plain line every
+    ``interval`` seconds and one per finished run. ``enabled=False`` (``--quiet``) shows neither."""
+
+    def __init__(self, console: Console, enabled: bool = True, interval: float = LINE_INTERVAL_S,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.console, self.enabled = console, enabled
+        self.lines = enabled and not console.is_terminal
         self.progress = Progress(
             TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[unit]}"),
             TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.fields[latest]}"),
-            console=console, disable=not enabled, transient=False,
+            console=console, disable=not enabled or self.lines, transient=False,
         )
+        self.interval, self.clock = interval, clock
+        self.started = self.last_line = clock()
         self.bar = None
         self.runs: dict[int, RunRow] = {}
         self.done: dict[int, int] = {}
+        self.finished = 0
         self.episodes = 0
+        self.latest = ""
+        self.total, self.unit = 0, "units"
 
     def __enter__(self) -> "SweepProgress":
         self.progress.__enter__()
@@ -38,7 +61,11 @@ class SweepProgress:
         units = {r.spec.budget.unit for r in rows}
         unit = units.pop() if len(units) == 1 else "units"
         total = sum(r.spec.budget.amount for r in rows)
+        self.total, self.unit = total, unit
         self.bar = self.progress.add_task(f"training {len(rows)} runs", total=max(total, 1), unit=unit, latest="")
+        self.started = self.last_line = self.clock()
+        if self.lines and rows:
+            self._line()
 
     def update(self, records: list[Record]) -> None:
         if self.bar is None:
@@ -56,12 +83,29 @@ class SweepProgress:
                 now = p["env_step"] if row.spec.budget.unit == "steps" else p["episode"] + 1
                 delta = now - self.done.get(record.run_id, 0)
                 self.done[record.run_id] = now
-                latest = f"ep {self.episodes} · {row.spec.task} {row.spec.method}/s{row.spec.seed} R={p['episode_return']:.1f}"
-                self.progress.update(self.bar, advance=max(delta, 0), latest=latest)
+                self.latest = f"ep {self.episodes} · {row.spec.task} {row.spec.method}/s{row.spec.seed} R={p['episode_return']:.1f}"
+                self.progress.update(self.bar, advance=max(delta, 0), latest=self.latest)
             elif record.kind == "finished":  # a steps budget ends mid-episode: count the unrecorded tail
                 delta = row.spec.budget.amount - self.done.get(record.run_id, 0)
                 self.done[record.run_id] = row.spec.budget.amount
+                self.finished += 1
                 self.progress.update(self.bar, advance=max(delta, 0))
+                if self.lines:
+                    self._line(f"run {record.run_id} finished ({row.spec.task} {row.spec.method} seed {row.spec.seed})")
+        if self.lines and self.clock() - self.last_line >= self.interval:
+            self._line()
+
+    def _line(self, event: str = "") -> None:
+        """One plain progress line: done/total, runs finished, elapsed, a naive ETA, the latest episode."""
+        done = sum(self.done.values())
+        elapsed = self.clock() - self.started
+        eta = _fmt_duration(elapsed * (self.total - done) / done) if 0 < done < self.total else "?" if not done else "0m00s"
+        pct = f" ({100 * done / self.total:.0f}%)" if self.total else ""
+        parts = [f"training {len(self.runs)} runs: {done}/{self.total} {self.unit}{pct}",
+                 f"{self.finished} finished", f"elapsed {_fmt_duration(elapsed)}", f"ETA {eta}"]
+        parts += [p for p in (event, self.latest) if p]
+        self.console.print(" · ".join(parts), highlight=False, markup=False, soft_wrap=True)
+        self.last_line = self.clock()
 
     def print_summary(self, summary: SweepSummary) -> int:
         """Print what happened; return the exit status (130 when interrupted, 1 when a run failed, else 0)."""

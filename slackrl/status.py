@@ -32,13 +32,14 @@ def run_progress(db: str, experiment: str | None) -> pd.DataFrame:
     by_run = dict(tuple(eps.groupby("run_id")))
     rows = []
     for run in runs.itertuples():
-        budget = run.config["budget"]
+        budget = run.config.get("budget") or {"unit": "steps", "amount": 0}
+        train = run.config.get("train") or {}  # an imported run has no training settings
         done_eps = int(last.loc[run.run_id, "episode"]) + 1 if run.run_id in last.index else 0
         steps = int(last.loc[run.run_id, "env_step"]) if run.run_id in last.index else 0
         wall = float(last.loc[run.run_id, "wall_time"]) if run.run_id in last.index else 0.0
         done = steps if budget["unit"] == "steps" else done_eps
         raw_rate = done / wall if wall > 0 else math.nan
-        rate = _learning_rate(by_run.get(run.run_id), budget["unit"], run.config["train"].get("learning_starts", 0))
+        rate = _learning_rate(by_run.get(run.run_id), budget["unit"], train.get("learning_starts", 0))
         queued = run.status == "running" and pd.isna(run.started_at) and done == 0
         rows.append(dict(
             run_id=run.run_id, experiment=run.experiment, task=run.task,
@@ -46,9 +47,10 @@ def run_progress(db: str, experiment: str | None) -> pd.DataFrame:
             status="queued" if queued else run.status, episodes=done_eps, env_steps=steps,
             latest_return=float(last.loc[run.run_id, "episode_return"]) if run.run_id in last.index else math.nan,
             budget=f"{budget['amount']} {budget['unit']}" if budget["amount"] else "—",
-            progress=done / budget["amount"] if budget["amount"] else 1.0,  # a baseline run: nothing to train
+            # finished: 100 % (a steps budget ends mid-episode; a baseline or imported run trains nothing here)
+            progress=1.0 if run.status == "finished" or not budget["amount"] else done / budget["amount"],
             remaining=max(budget["amount"] - done, 0), unit=budget["unit"], rate=rate, raw_rate=raw_rate,
-            error=run.error or "", precision=_precision_cell(run.config["train"].get("precision"), run.precision),
+            error=run.error or "", precision=_precision_cell(train.get("precision"), run.precision),
         ))
     frame = pd.DataFrame(rows)
     measured = frame[frame["rate"] > 0].groupby(["task", "unit"])["rate"].median()
