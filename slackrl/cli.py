@@ -365,6 +365,8 @@ def report(
     formats: str = typer.Option("png", "--format", help="Figure formats, comma-separated: png,pdf,svg."),
     smooth: int = typer.Option(1, "--smooth", help="Trailing moving-average window of the curves in episodes (1 = none)."),
     kind: PlotKind = typer.Option(PlotKind.box, "--kind", help="Test figures as box or violin plots."),
+    tests: Optional[int] = typer.Option(None, "--tests", help="Show the tests of this many episodes (default: the"
+                                        " experiment's test_episodes); other test sets are left out and named."),
 ) -> None:
     """Figures 1–6, statistics (CSV, Markdown) and a self-contained report.html for one experiment.
 
@@ -377,8 +379,12 @@ def report(
         name, selection = selection_for(db, experiment, config, config_hash, all_configs)
         result = build_report(db, name, out_dir=out, x=x.value if x else None, formats=parse_formats(formats),
                               smooth=smooth, kind=kind.value, selection=selection,
-                              delta_loss_curves=delta_loss_curves())
+                              delta_loss_curves=delta_loss_curves(), test_episodes=tests)
         console.print(f"wrote {len(result.paths)} files to {result.out_dir}; open {result.html}", highlight=False)
+        if result.tests:
+            console.print(f"tests shown: {result.tests}", highlight=False)
+        for note in result.left_out_tests:
+            console.print(f"note: {note}", highlight=False)
         if result.superseded:
             console.print(f"note: {result.superseded}", highlight=False)
         for note in result.missing:

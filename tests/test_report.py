@@ -236,8 +236,7 @@ def test_html_has_every_section_figure_and_table(report):
     page = _Page()
     page.feed(report.html.read_text(encoding="utf-8"))
     assert page.sections == ["runs", "missing", "figures", "statistics", "config"]
-    # the training figures first, then Fig. 1 beside them (the Δ loss these runs trained with), then the tests
-    assert [key for key, _ in page.figures] == ["fig2_returns", "fig3_log_pi", "fig1_delta_loss", *FIGURES[3:]]
+    assert [key for key, _ in page.figures] == list(FIGURES)  # the paper's order, Figs. 1 to 6, then the extras
     for key, png in page.figures:  # the embedded image is the saved file, byte for byte
         assert png == (report.out_dir / f"{key}.png").read_bytes(), key
     headings = [heading for heading, _ in page.tables]
@@ -278,7 +277,7 @@ def test_missing_data_is_reported(report):
     assert "HopperM / slack: seed 1 finished without a perturbed test" in notes
     assert "MadeUp-v0: |A| not recorded" in notes and "no ln π = −H* line" in notes
     assert "MadeUp-v0: only sac has runs" in notes
-    assert "aggregate test return: HopperB, MadeUp-v0 left out (not every method has a score there): over 2 of 4" in notes
+    assert "aggregate test return, Slack (proposal) vs SAC: over 2 of 4 tasks (HopperB, MadeUp-v0: not both tested)" in notes
     page = report.html.read_text(encoding="utf-8")
     assert "seed 3 failed" in page
 

@@ -19,11 +19,10 @@ import numpy as np
 
 from slackrl.errors import ConfigError, SlackrlError
 from slackrl.report import data as rdata
-from slackrl.report import conditions, figures, html, stats, tables
+from slackrl.report import conditions, figures, html, protocols, scale, stats, tables
 from slackrl.report.data import ReportData, load
 from slackrl.store.selection import Definition, Selection
 from slackrl.report.stats import DEFAULT_REPS
-from slackrl.report.style import method_label
 
 __all__ = ["FORMATS", "ReportResult", "build_report", "default_out_dir", "default_x", "parse_formats", "load",
            "ReportData", "Definition", "Selection"]
@@ -47,6 +46,10 @@ class ReportResult:
     """The experiment config reported (None: all configs)."""
     superseded: str | None = None
     """One line on the runs of other configs left out, or None."""
+    tests: str = ""
+    """The test protocols shown (episodes, perturbation), one line."""
+    left_out_tests: list[str] = field(default_factory=list)
+    """Test sets of another protocol, left out."""
 
 
 def parse_formats(text: str | Iterable[str]) -> tuple[str, ...]:
@@ -113,8 +116,12 @@ FIGURE_CAPTIONS = {
                          "x, dashed y, dotted z) over one test episode of each method, the same trajectory for each "
                          "(episode 0 of the lowest seed)."),
     "extra_aggregate": ("Extra: aggregate performance over tasks",
-                        "IQM of the per-task min–max normalised scores with 95% stratified-bootstrap CIs, and the "
-                        "probability of improvement over the baseline (dashed: 0.5, no difference)."),
+                        "One row per method compared with the baseline, over the tasks both have scores for: the IQM "
+                        "of each on every metric with 95% stratified-bootstrap CIs, and the probability of "
+                        "improvement over the baseline (dashed: 0.5, no difference). Scale, per task: 0 = untrained "
+                        "(median return of the runs' first training episode), 1 = best run (highest test score or "
+                        "final training return); the perturbation drop in units of that range. Not the scale of "
+                        "Figs. 4 and 6."),
 }
 
 
@@ -122,7 +129,8 @@ def build_report(db: str | Path | sqlite3.Connection, experiment: str | None = N
                  out_dir: str | Path | None = None, x: str | None = None, formats: Sequence[str] = ("png",),
                  smooth: int = 1, kind: str = "box", reps: int = DEFAULT_REPS, seed: int = 0,
                  selection: Selection | None = None,
-                 delta_loss_curves: Mapping[str, object] | None = None) -> ReportResult:
+                 delta_loss_curves: Mapping[str, object] | None = None,
+                 test_episodes: int | None = None) -> ReportResult:
     """Write the report of ``experiment`` (the only one in ``db`` when None) into ``out_dir``.
 
     ``x``: 'episodes' or 'steps' on the curves' x axis (default: the experiment's budget unit); ``formats``: any
@@ -130,7 +138,8 @@ def build_report(db: str | Path | sqlite3.Connection, experiment: str | None = N
     'violin' for the test figures; ``reps``/``seed``: bootstrap replicates and its random seed; ``selection``:
     which runs (default: the config most recently trained); ``delta_loss_curves``: Fig. 1's data
     (``slackrl.algo.temperature.delta_loss_curves()``, computed by the caller: the report does not import the
-    learner), Fig. 1 left out without them.
+    learner), Fig. 1 left out without them; ``test_episodes``: the test protocol's episode count (default: the
+    experiment's, see :mod:`slackrl.report.protocols`).
     Raises SlackrlError with a one-line message for an unknown or empty experiment or a bad option.
     """
     if x is not None and x not in X_AXES:
@@ -143,7 +152,7 @@ def build_report(db: str | Path | sqlite3.Connection, experiment: str | None = N
     if isinstance(reps, bool) or not isinstance(reps, int) or reps < 1:
         raise ConfigError(f"bootstrap reps {reps!r}: expected a positive integer")
 
-    data = load(db, experiment, selection)
+    data = load(db, experiment, selection, test_episodes)
     x = x or default_x(data.config)
     out = Path(out_dir) if out_dir is not None else default_out_dir(db, data.experiment)
     try:
@@ -152,7 +161,8 @@ def build_report(db: str | Path | sqlite3.Connection, experiment: str | None = N
         raise SlackrlError(f"cannot create the report folder {out}: {exc.strerror}") from None
 
     result = ReportResult(data.experiment, out, out / "report.html", missing=list(data.missing),
-                          config_hash=data.config_hash, superseded=data.superseded)
+                          config_hash=data.config_hash, superseded=data.superseded,
+                          tests=protocols.summary(data.protocols, labels_of(data)), left_out_tests=data.left_out_tests)
     rng = np.random.default_rng(seed)
     statistics = tables.compute(data, rng, reps=reps)
     result.missing.extend(statistics.notes)
@@ -166,6 +176,8 @@ def build_report(db: str | Path | sqlite3.Connection, experiment: str | None = N
         title, caption = FIGURE_CAPTIONS[key]
         entries.append(html.FigureEntry(key, title, caption + caption_extra, png))
 
+    if delta_loss_curves:  # the figures in the paper's order: 1, 2, 3, 4, 5, 6, then the extras
+        emit("fig1_delta_loss", figures.delta_loss_figure(delta_loss_curves))
     smooth_note = f" Curves smoothed by a trailing mean over {smooth} episodes." if smooth > 1 else ""
     have_curves = not data.episodes.empty
     if have_curves:
@@ -174,15 +186,13 @@ def build_report(db: str | Path | sqlite3.Connection, experiment: str | None = N
     else:
         result.missing.append("Figs. 2 and 3 not drawn: no training episodes recorded yet")
 
-    if delta_loss_curves:
-        emit("fig1_delta_loss", figures.delta_loss_figure(delta_loss_curves))
     det = rdata.by_task(rdata.run_test_scores(data.tests, "deterministic"), data.tasks, data.methods)
     perturbed_frame = rdata.run_test_scores(data.tests, "perturbed")
     pert = rdata.by_task(perturbed_frame, data.tasks, data.methods)
     bounds = {t: b for t in data.tasks if (b := stats.min_max_bounds(det.get(t, {}), pert.get(t, {}))) is not None}
     if det:
-        emit("fig4_test_returns", figures.score_figure(data, det, "Normalised test return", normalise=True, kind=kind,
-                                                       bounds=bounds))
+        emit("fig4_test_returns", figures.score_figure(data, det, scale.FIGURE_LABEL, normalise=True, kind=kind,
+                                                       bounds=bounds), protocol_note(data, "deterministic"))
         box_tasks, discrete_tasks = rdata.tasks_of_kind(data, False), rdata.tasks_of_kind(data, True)
         if box_tasks:
             norms = rdata.by_task(rdata.run_test_scores(data.tests, "deterministic", "action_norm"), box_tasks,
@@ -205,8 +215,8 @@ def build_report(db: str | Path | sqlite3.Connection, experiment: str | None = N
             return f"{meta.label}  (p = {', '.join(f'{v:g}' for v in values)})" if values else meta.label
 
         emit("fig6_perturbed_returns",
-             figures.score_figure(data, pert, "Normalised perturbed return", normalise=True, kind=kind, title=p_title,
-                                  bounds=bounds))
+             figures.score_figure(data, pert, scale.FIGURE_LABEL, normalise=True, kind=kind, title=p_title,
+                                  bounds=bounds), protocol_note(data, "perturbed"))
     else:
         result.missing.append("Fig. 6 not drawn: no perturbed tests yet (run `slackrl eval --perturb`)")
 
@@ -218,26 +228,9 @@ def build_report(db: str | Path | sqlite3.Connection, experiment: str | None = N
         else:
             result.missing.append("Δ figure not drawn: no slack run recorded Δ")
 
-    agg = statistics.aggregate
-    iqm_rows = agg[agg["statistic"] == "IQM (normalised)"]
-    if not iqm_rows.empty:
-        short = {"test_return": "test", "perturbed_return": "perturbed", "perturbation_drop": "perturbation drop",
-                 "final_train_return": "final training"}
-        panels = {tables.metric(m).name: {r.method: stats.Interval(r.point, r.low, r.high) for r in g.itertuples()}
-                  for m, g in iqm_rows.groupby("metric", sort=False)}
-        poi_rows = agg[agg["statistic"] == "P(X > Y)"]
-        challengers = sorted({r.method.split(" > ")[0] for r in poi_rows.itertuples()})
-        poi, poi_methods = {}, {}
-        for r in poi_rows.itertuples():
-            x_method = r.method.split(" > ")[0]
-            row = short[r.metric] if len(challengers) == 1 else f"{short[r.metric]}: {method_label(x_method)}"
-            poi[row] = stats.Interval(r.point, r.low, r.high)
-            poi_methods[row] = x_method
-        if len(challengers) == 1 and statistics.baseline:
-            label = f"P({method_label(challengers[0])} > {method_label(statistics.baseline)})"
-        else:
-            label = f"P(method > {method_label(statistics.baseline)})" if statistics.baseline else "P(X > Y)"
-        emit("extra_aggregate", figures.aggregate_figure(panels, poi, data.methods, label, poi_methods))
+    pairs = aggregate_pairs(statistics.aggregate)
+    if pairs:
+        emit("extra_aggregate", figures.aggregate_figure(pairs, [tables.metric(k).name for k in ("perturbation_drop",)]))
 
     table1 = conditions.table(data.tests, conditions.listed_conditions(data.runs))
     if not table1.empty:
@@ -259,6 +252,23 @@ def build_report(db: str | Path | sqlite3.Connection, experiment: str | None = N
     result.html.write_text(page, encoding="utf-8")
     result.paths.append(result.html)
     return result
+
+
+def aggregate_pairs(agg) -> list[figures.PairAggregate]:
+    """The aggregate table as one ``PairAggregate`` per pair of methods, in the table's order."""
+    out = []
+    for pair, rows in agg.groupby("pair", sort=False):
+        iqm: dict[str, dict[str, stats.Interval]] = {}
+        poi: dict[str, stats.Interval] = {}
+        for r in rows.itertuples():
+            interval = stats.Interval(r.point, r.low, r.high)
+            if r.statistic == "P(X > Y)":
+                poi[tables.metric(r.metric).name] = interval
+            else:
+                iqm.setdefault(tables.metric(r.metric).name, {})[r.method] = interval
+        first = rows.iloc[0]
+        out.append(figures.PairAggregate(tuple(str(pair).split(" vs ")), str(first.tasks), int(first.n_tasks), iqm, poi))
+    return out
 
 
 def write_statistics(out: Path, statistics: tables.Statistics, data: ReportData) -> list[Path]:
@@ -289,7 +299,8 @@ def statistic_frames(statistics: tables.Statistics, data: ReportData) -> list[tu
         if not comp.empty:
             out.append((f"Method vs baseline: {metric.title}", tables.display(comp, data.meta)))
     if not statistics.aggregate.empty:
-        out.append(("Aggregate over tasks (min–max normalised per task)", tables.display(statistics.aggregate, data.meta)))
+        out.append(("Aggregate over tasks (per pair of methods, on their shared tasks; 0 = untrained, 1 = best run)",
+                    tables.display(statistics.aggregate, data.meta)))
     return out
 
 
@@ -302,11 +313,28 @@ def statistics_sections(statistics: tables.Statistics, data: ReportData) -> list
     return sections
 
 
+def protocol_note(data: ReportData, kind: str) -> str:
+    """' Test protocol: 10 episodes.' for a figure's caption (the protocol of its kind of test)."""
+    text = protocols.summary([p for p in data.protocols if p.kind == kind], labels_of(data))
+    return f" Test protocol: {text.split(': ', 1)[1]}." if text else ""
+
+
+def labels_of(data: ReportData) -> dict[str, str]:
+    """Task id → the label figures and tables use."""
+    return {t: m.label for t, m in data.meta.items()}
+
+
 def runs_note(data: ReportData) -> str:
-    """The Runs section's first lines: which config is shown, and what is left out."""
+    """The Runs section's first lines: which config is shown, what is left out, the tasks' names and the tests'
+    protocol."""
     shown = f"Config {data.config_hash} ({data.config_label})" if data.config_hash else f"Runs of {data.config_label}"
     note = f"{shown}: {len(data.runs)} run{'s' if len(data.runs) != 1 else ''}."
-    return note + (f" {data.superseded}." if data.superseded else "")
+    note += f" {data.superseded}." if data.superseded else ""
+    aliases = [f"{m.label} = {t}" for t, m in data.meta.items() if m.label != t]
+    note += f" Tasks: {', '.join(aliases)}." if aliases else ""
+    if data.protocols:
+        note += f" Tests shown: {protocols.summary(data.protocols, labels_of(data))}."
+    return note + "".join(f" {line}." for line in data.left_out_tests)
 
 
 def run_configs(data: ReportData) -> dict:

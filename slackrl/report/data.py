@@ -13,7 +13,8 @@ import numpy as np
 import pandas as pd
 
 from slackrl.conditions import BASELINE_METHOD
-from slackrl.store.selection import Selection, choose
+from slackrl.report.protocols import Protocol, choose_protocols
+from slackrl.store.selection import IMPORTED, Selection, choose
 from slackrl.store import results
 from slackrl.config import METHODS, TASK_ALIASES, TRAIN_FIELDS, default_target_entropy
 from slackrl.errors import ConfigError, SlackrlError, did_you_mean
@@ -67,6 +68,10 @@ class ReportData:
     """run_id → the config each shown run belongs to (the Runs table's first column)."""
     traces: pd.DataFrame = field(default_factory=pd.DataFrame)
     """Per-step signals of traced test episodes (tasks with test conditions)."""
+    protocols: list[Protocol] = field(default_factory=list)
+    """The test protocol shown per task and kind (see :mod:`slackrl.report.protocols`)."""
+    left_out_tests: list[str] = field(default_factory=list)
+    """One line per group of test sets of another protocol, left out."""
 
 
 def simulator_of(task: str, task_runs: pd.DataFrame | None = None) -> str:
@@ -138,9 +143,10 @@ def _one_line(text: Any, limit: int = 120) -> str:
 
 
 def load(db: str | Path | sqlite3.Connection, experiment: str | None,
-         selection: Selection | None = None) -> ReportData:
+         selection: Selection | None = None, test_episodes: int | None = None) -> ReportData:
     """Read one experiment's chosen runs (see :mod:`slackrl.report.selection`; by default its config most
-    recently trained); SlackrlError when it is unknown or has no results."""
+    recently trained) and one test protocol per task and kind (``test_episodes`` episodes, default the
+    experiment's configured count); SlackrlError when it is unknown or has no results."""
     name = resolve_experiment(db, experiment)
     exp_row = results.experiments(db).set_index("name").loc[name]
     all_runs = results.runs(db, name)
@@ -159,9 +165,10 @@ def load(db: str | Path | sqlite3.Connection, experiment: str | None,
     tests = results.tests(db, name)
     tests = tests[tests["run_id"].isin(chosen.run_ids)].reset_index(drop=True)
     runs, episodes, tests = (with_variant_in_method(f) for f in (runs, episodes, tests))
-    if not tests.empty:  # the newest test set of each (run, kind)
-        newest = tests.groupby(["run_id", "kind"])["test_set_id"].transform("max")
-        tests = tests[tests["test_set_id"] == newest].reset_index(drop=True)
+    configured = config.get("test_episodes")
+    chosen_tests = choose_protocols(tests, configured if isinstance(configured, int) else None, test_episodes,
+                                    {t: SHORT_NAMES.get(t, t) for t in set(runs["task"])})
+    tests = chosen_tests.tests
     traces = results.traces(db, name)
     traces = with_variant_in_method(traces[traces["test_set_id"].isin(set(tests["test_set_id"]))])
     if episodes.empty and tests.empty:
@@ -177,7 +184,8 @@ def load(db: str | Path | sqlite3.Connection, experiment: str | None,
     meta = {t: _task_meta(t, runs[runs["task"] == t]) for t in tasks}
     data = ReportData(name, str(exp_row["description"] or ""), config, runs, episodes, tests, tasks, methods, meta,
                       config_hash=chosen.config_hash, config_label=chosen.label, superseded=chosen.superseded,
-                      run_config=chosen.run_config, traces=traces)
+                      run_config=chosen.run_config, traces=traces, protocols=chosen_tests.protocols,
+                      left_out_tests=chosen_tests.left_out)
     data.missing = missing_notes(data)
     return data
 
@@ -231,8 +239,9 @@ def missing_notes(data: ReportData) -> list[str]:
         for method in present:
             m_runs = t_runs[t_runs["method"] == method]
             where = f"{label} / {method}"
+            imported = "origin" in m_runs and bool((m_runs["origin"] == IMPORTED).all())  # trained elsewhere
             absent = sorted(set(expected_seeds) - set(m_runs["seed"]))
-            if absent:
+            if absent and not imported:
                 notes.append(f"{where}: {_seeds(absent)} not registered")
             for status, group in m_runs.groupby("status"):
                 seeds = _seeds(group["seed"])
@@ -260,7 +269,7 @@ def missing_notes(data: ReportData) -> list[str]:
                 notes.append(f"{where}: {_seeds(lacking_seeds)} finished without {what} (run `slackrl eval`)")
             started = m_runs[m_runs["status"] != "pending"]
             no_curve = [s for r, s in zip(started["run_id"], started["seed"]) if r not in n_episodes.index]
-            if no_curve:
+            if no_curve and not imported:
                 notes.append(f"{where}: {_seeds(no_curve)} recorded no training episode")
     return notes
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import io
 import math
+from dataclasses import dataclass
 import textwrap
 import warnings
 from pathlib import Path
@@ -346,29 +347,75 @@ def plot_probability_of_improvement(ax: Axes, poi: Mapping[str, Interval], color
     return ax
 
 
-def aggregate_figure(metrics: Mapping[str, Mapping[str, Interval]], poi: Mapping[str, Interval],
-                     methods: Sequence[str], poi_label: str, poi_methods: Mapping[str, str] | None = None) -> Figure:
-    """Extra: aggregate IQM of normalised scores per metric (with 95% CIs) and the probability of improvement.
+@dataclass(frozen=True)
+class PairAggregate:
+    """The aggregate statistics of one pair of methods over the tasks both have."""
 
-    ``metrics``: {panel name: {method: IQM interval}}; ``poi``: {row label: P(X > baseline) interval} (no panel
-    when empty); ``poi_methods``: {row label: method X}, for the row colours.
-    """
-    panels = list(metrics)
-    extra = 1 if poi else 0
+    methods: tuple[str, ...]
+    """(method, baseline), or one method when there is nothing to compare."""
+    tasks: str
+    """The labels of those tasks, comma-separated."""
+    n_tasks: int
+    iqm: Mapping[str, Mapping[str, Interval]]
+    """{panel name: {method: IQM interval}}."""
+    poi: Mapping[str, Interval]
+    """{panel name: P(method > baseline) interval}."""
+
+
+def _scale_limits(ax: Axes, intervals: Iterable[Interval], unit: bool) -> None:
+    """x limits that show [0, 1] (``unit``) or 0, and every interval; three plain ticks."""
+    values = [v for iv in intervals for v in (iv.point, iv.low, iv.high) if math.isfinite(v)]
+    low, high = (0.0, 1.0) if unit else (0.0, 0.0)
+    low, high = min([low, *values]), max([high, *values])
+    pad = 0.06 * max(high - low, 0.5)
+    ax.set_xlim(low - pad, high + pad)
+    ax.xaxis.set_major_locator(MaxNLocator(nbins=3))
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
+
+
+def aggregate_figure(pairs: Sequence[PairAggregate], differences: Iterable[str] = ()) -> Figure:
+    """Extra: per pair of methods (a row), the IQM of each on every metric (one panel per metric, on the aggregate
+    scale of :mod:`slackrl.report.scale`) and P(method > baseline) per metric (the last panel), each with its
+    95% CI. ``differences``: panel names of differences of scores (shown around 0, not on [0, 1])."""
+    from slackrl.report import scale
+
+    differences = set(differences)
+    panels = list(dict.fromkeys(name for pair in pairs for name in pair.iqm))
+    with_poi = any(pair.poi for pair in pairs)
+    rows = max((max(len(pair.methods), len(pair.poi)) for pair in pairs), default=1)
     with matplotlib.rc_context(STYLE):
-        fig = new_figure((1.85 * len(panels) + 2.7 * extra + 0.6, 0.5 * max(len(methods), len(poi)) + 1.4))
-        axes = fig.subplots(1, len(panels) + extra, squeeze=False,
-                            width_ratios=[1] * len(panels) + [1.45] * extra)[0]
-        for i, (ax, name) in enumerate(zip(axes, panels)):
-            plot_intervals(ax, metrics[name], methods)
-            ax.set_title(f"IQM: {name}")
-            ax.set_xlabel("Normalised score")
-            ax.set_xlim(-0.02, 1.02)
-            if i:
-                ax.set_yticklabels([])
-        if poi:
-            colors = {k: method_color(m) for k, m in (poi_methods or {}).items()}
-            plot_probability_of_improvement(axes[-1], poi, colors).set_title(poi_label)
+        fig = new_figure((2.0 * len(panels) + 2.6 * with_poi + 1.4, (0.38 * rows + 1.0) * len(pairs) + 0.5))
+        grid = fig.subplots(len(pairs), len(panels) + with_poi, squeeze=False,
+                            width_ratios=[1] * len(panels) + [1.3] * with_poi)
+        for r, pair in enumerate(pairs):
+            title = " vs ".join(method_label(m) for m in pair.methods)
+            for c, name in enumerate(panels):
+                ax = grid[r, c]
+                intervals = pair.iqm.get(name, {})
+                plot_intervals(ax, intervals, pair.methods)
+                _scale_limits(ax, intervals.values(), unit=name not in differences)
+                if not intervals:
+                    ax.text(0.5, 0.5, "no data", transform=ax.transAxes, ha="center", va="center", fontsize=8,
+                            color=REFERENCE_COLOR)
+                ax.set_title(f"IQM: {name}" if r == 0 else "")
+                if c:
+                    ax.set_yticklabels([])
+                else:
+                    ax.set_ylabel(f"{textwrap.fill(title, 24)}\n{pair.n_tasks} task{'s' if pair.n_tasks != 1 else ''}",
+                                  fontsize=8)
+                if r == len(pairs) - 1:
+                    ax.set_xlabel(textwrap.fill(scale.DIFFERENCE_LABEL if name in differences else scale.LABEL, 22))
+            if with_poi:
+                ax = grid[r, -1]
+                if pair.poi:
+                    colors = {k: method_color(pair.methods[0]) for k in pair.poi}
+                    plot_probability_of_improvement(ax, dict(pair.poi), colors)
+                    ax.set_title(f"P({method_label(pair.methods[0])} > {method_label(pair.methods[1])})")
+                    ax.xaxis.set_major_locator(MaxNLocator(nbins=3))
+                    if r != len(pairs) - 1:
+                        ax.set_xlabel("")
+                else:
+                    ax.set_visible(False)
     return fig
 
 

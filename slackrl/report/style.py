@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import hashlib
 
-METHOD_COLORS: dict[str, str] = {"sac": "#0072B2", "slack": "#D55E00", "fixed": "#555555"}
+METHOD_COLORS: dict[str, str] = {"sac": "#0072B2", "slack": "#D55E00", "fixed": "#555555", "sb3-sac": "#009E73"}
 """Okabe–Ito blue for SAC, vermillion for the proposal (colour-blind safe, distinct in greyscale); grey for the
-fixed-impedance baseline of the variable-impedance task."""
-METHOD_LABELS: dict[str, str] = {"sac": "SAC", "slack": "Slack (proposal)", "fixed": "Fixed"}
+fixed-impedance baseline of the variable-impedance task; bluish green for an imported Stable-Baselines3 SAC."""
+METHOD_LABELS: dict[str, str] = {"sac": "SAC", "slack": "Slack (proposal)", "fixed": "Fixed",
+                                  "sb3-sac": "SB3 SAC (imported)"}
 EXTRA_COLORS = ("#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#000000", "#F0E442")
 REFERENCE_COLOR = "#555555"
 

@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 
 from slackrl.report import data as rdata
-from slackrl.report import stats
+from slackrl.report import scale, stats
 from slackrl.store import selection
 from slackrl.report.style import method_label
 
@@ -58,7 +58,9 @@ COMPARISON_COLUMNS = ["metric", "task", "method", "baseline", "n_method", "n_bas
                       "mwu_p", "prob_improvement", "cohens_d", "welch_p_holm", "mwu_p_holm"]
 STAT_COLUMNS = COMPARISON_COLUMNS[6:12]
 """What ``stats.compare`` gives; the Holm columns adjust its p-values over each method's tasks × metrics."""
-AGGREGATE_COLUMNS = ["metric", "statistic", "method", "point", "low", "high", "n_tasks", "n_runs"]
+AGGREGATE_COLUMNS = ["metric", "statistic", "method", "pair", "point", "low", "high", "n_tasks", "n_runs", "tasks"]
+RETURN_METRICS = ("test_return", "perturbed_return", "final_train_return")
+"""The aggregate metrics that are returns (onto the scale); the perturbation drop is a difference of them."""
 
 
 @dataclass
@@ -85,9 +87,9 @@ def compute(data: rdata.ReportData, rng: np.random.Generator, reps: int = stats.
     """Per-task summaries, per-task method comparisons and aggregate (normalised) statistics."""
     per_task, comparisons, aggregate, notes = [], [], [], []
     baseline = baseline_of(data.methods)
+    scores_of = {m.key: rdata.by_task(m.scores(data), data.tasks, data.methods) for m in METRICS}
     for metric in METRICS:
-        scores = rdata.by_task(metric.scores(data), data.tasks, data.methods)
-        for task, per_method in scores.items():
+        for task, per_method in scores_of[metric.key].items():
             for method, values in per_method.items():
                 per_task.append({"metric": metric.key, "task": task, "method": method,
                                  **stats.summarize(values, rng, reps, level)})
@@ -97,42 +99,66 @@ def compute(data: rdata.ReportData, rng: np.random.Generator, reps: int = stats.
                     comparisons.append({"metric": metric.key, "task": task, "method": method, "baseline": baseline,
                                         "n_method": c["n_x"], "n_baseline": c["n_y"],
                                         **{k: c[k] for k in STAT_COLUMNS}})
-        if not metric.aggregate or not scores:
-            continue
-        normalised = {t: stats.min_max_normalize(v) for t, v in scores.items()}
-        present = [m for m in data.methods if any(m in v for v in normalised.values())]
-        tasks = [t for t, v in normalised.items() if all(m in v for m in present)]
-        left_out = [data.meta[t].label for t in normalised if t not in tasks]
-        if left_out:
-            notes.append(f"aggregate {metric.name}: {', '.join(left_out)} left out (not every method has a score"
-                         f" there): over {len(tasks)} of {len(normalised)} tasks")
-        if not tasks:
-            continue
-        matrices = {}
-        for method in present:
-            cols = [normalised[t].get(method, np.empty(0)) for t in tasks]
-            if not any(c.size for c in cols):
-                continue
-            matrix = np.full((max(c.size for c in cols), len(tasks)), np.nan)  # ragged: NaN-padded
-            for j, c in enumerate(cols):
-                matrix[: c.size, j] = c
-            matrices[method] = matrix
-        pairs = {f"{m} > {baseline}": (m, baseline) for m in matrices if baseline in matrices and m != baseline}
-        iqms, pois = stats.aggregate_intervals(matrices, pairs, rng, reps, level)
-        for method, iv in iqms.items():
-            cols = stats.columns(matrices[method])
-            aggregate.append({"metric": metric.key, "statistic": "IQM (normalised)", "method": method,
-                              "n_tasks": sum(c.size > 0 for c in cols), "n_runs": sum(c.size for c in cols),
-                              "point": iv.point, "low": iv.low, "high": iv.high})
-        for name, iv in pois.items():
-            a, b = pairs[name]
-            both = [(x.size, y.size) for x, y in zip(stats.columns(matrices[a]), stats.columns(matrices[b]))
-                    if x.size and y.size]
-            aggregate.append({"metric": metric.key, "statistic": "P(X > Y)", "method": name,
-                              "n_tasks": len(both), "n_runs": sum(x + y for x, y in both),
-                              "point": iv.point, "low": iv.low, "high": iv.high})
+    ranges = scale.task_ranges(data.episodes, {k: scores_of[k] for k in RETURN_METRICS})
+    for metric in METRICS:
+        if metric.aggregate:
+            rows, pair_notes = aggregate_rows(metric, scores_of[metric.key], ranges, data, baseline, rng, reps, level)
+            aggregate += rows
+            notes += pair_notes
     return Statistics(pd.DataFrame(per_task, columns=PER_TASK_COLUMNS), with_holm(comparisons),
                       pd.DataFrame(aggregate, columns=AGGREGATE_COLUMNS), baseline, notes)
+
+
+def pairs_of(methods: list[str], baseline: str | None) -> list[tuple[str, str | None]]:
+    """(method, baseline) per method compared with the baseline; (method, None) when there is one method."""
+    if baseline is None:
+        return [(m, None) for m in methods[:1]]
+    return [(m, baseline) for m in methods if m != baseline]
+
+
+def aggregate_rows(metric: Metric, scores: dict[str, dict[str, np.ndarray]], ranges: dict[str, scale.TaskRange],
+                   data: rdata.ReportData, baseline: str | None, rng: np.random.Generator, reps: int,
+                   level: float) -> tuple[list[dict], list[str]]:
+    """IQM of each method of a pair and P(method > baseline), on the tasks both have scores for (scaled by
+    ``ranges``: see :mod:`slackrl.report.scale`); a note per pair that leaves tasks out."""
+    difference = metric.key not in RETURN_METRICS
+    scaled = {t: {m: ranges[t].scale(v, difference) for m, v in per.items()} for t, per in scores.items() if t in ranges}
+    rows, notes = [], []
+    for x, y in pairs_of(data.methods, baseline):
+        members = [m for m in (x, y) if m is not None]
+        if not any(np.isfinite(per.get(x, np.empty(0))).any() for per in scaled.values()):
+            continue  # e.g. an imported baseline has no training return: nothing to say
+        tasks = [t for t, per in scaled.items() if all(np.isfinite(per.get(m, np.empty(0))).any() for m in members)]
+        pair = " vs ".join(members)
+        lacking = [data.meta[t].label for t in scaled if t not in tasks]
+        if lacking:
+            notes.append(f"aggregate {metric.name}, {' vs '.join(map(method_label, members))}: over {len(tasks)} of"
+                         f" {len(scaled)} tasks ({', '.join(lacking)}: not both tested)")
+        if not tasks:
+            continue
+        matrices = {m: _matrix([scaled[t][m] for t in tasks]) for m in members}
+        named = {f"{x} > {y}": (x, y)} if y is not None else {}
+        iqms, pois = stats.aggregate_intervals(matrices, named, rng, reps, level)
+        labels = ", ".join(data.meta[t].label for t in tasks)
+        for method, iv in iqms.items():
+            cols = stats.columns(matrices[method])
+            rows.append({"metric": metric.key, "statistic": "IQM (normalised)", "method": method, "pair": pair,
+                         "point": iv.point, "low": iv.low, "high": iv.high, "n_tasks": len(tasks),
+                         "n_runs": sum(c.size for c in cols), "tasks": labels})
+        for name, iv in pois.items():
+            n_runs = sum(a.size + b.size for a, b in zip(stats.columns(matrices[x]), stats.columns(matrices[y])))
+            rows.append({"metric": metric.key, "statistic": "P(X > Y)", "method": name, "pair": pair,
+                         "point": iv.point, "low": iv.low, "high": iv.high, "n_tasks": len(tasks), "n_runs": n_runs,
+                         "tasks": labels})
+    return rows, notes
+
+
+def _matrix(columns: list[np.ndarray]) -> np.ndarray:
+    """Task columns of unequal length as one (runs, tasks) matrix, NaN-padded."""
+    matrix = np.full((max(c.size for c in columns), len(columns)), np.nan)
+    for j, c in enumerate(columns):
+        matrix[: c.size, j] = c
+    return matrix
 
 
 def with_holm(comparisons: list[dict]) -> pd.DataFrame:
@@ -214,10 +240,18 @@ def display(frame: pd.DataFrame, meta: dict[str, rdata.TaskMeta] | None = None) 
         out.insert(list(out.columns).index("point"), "estimate [95% CI]",
                    [stats.Interval(p, lo, hi).format() for p, lo, hi in zip(out["point"], out["low"], out["high"])])
         out = out.drop(columns=["point", "low", "high"])
-    for col in ("method", "baseline"):
+    for col in ("method", "baseline", "pair"):
         if col in out:
-            out[col] = [" > ".join(map(method_label, str(m).split(" > "))) for m in out[col]]
+            out[col] = [_method_labels(str(m)) for m in out[col]]
     return out.rename(columns=DISPLAY_NAMES)
+
+
+def _method_labels(text: str) -> str:
+    """'slack > sac' → 'Slack (proposal) > SAC' (and 'x vs y' alike)."""
+    for sep in (" > ", " vs "):
+        if sep in text:
+            return sep.join(map(method_label, text.split(sep)))
+    return method_label(text)
 
 
 def markdown(frame: pd.DataFrame) -> str:
@@ -236,8 +270,9 @@ METHODS_NOTE = (
     "stratified bootstrap (runs resampled within each task). Per task: Welch's t-test (unequal variances), "
     "two-sided Mann–Whitney U test, probability of improvement P(X > Y) = P(x > y) + ½P(x = y) over all pairs of "
     "runs, effect size Cohen's d = (mean X − mean Y) / pooled sd; Holm-adjusted p-values over each method's "
-    "comparisons with the baseline across all tasks and metrics. Aggregates: scores min–max normalised per task "
-    "over all methods and seeds; IQM pools all normalised runs; P(X > Y) is the mean over tasks with both methods."
+    "comparisons with the baseline across all tasks and metrics. " + scale.NOTE + " Each method is compared with "
+    "the baseline on the tasks both have scores for: per pair, the IQM of each (pooling the pair's tasks' runs) and "
+    "P(X > Y), the mean over those tasks."
 )
 
 
