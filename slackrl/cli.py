@@ -343,6 +343,8 @@ def eval_(
         else:
             summary = driver.run_eval(db, experiment, n, perturb, backend.value, workers, "cpu", address, run_id,
                                        perturb_squash, allow_network_db)
+        for note in summary.notes:
+            err_console.print(f"[yellow]note:[/] {note}", highlight=False)
         console.print(f"tested {len(summary.tested)} test sets · skipped {summary.skipped} already done", highlight=False)
         for rid, error in summary.errors.items():
             err_console.print(f"[red]run {rid}:[/] {error}", highlight=False)

@@ -118,6 +118,13 @@ def test_import_sb3_stores_tests_equal_to_sb3s_own_predict(sb3_model, tmp_path):
     np.testing.assert_allclose(pert, _sb3_returns(model, 3, 3, "perturbed", 0.2), rtol=1e-4)
     again = runner.invoke(app, args, catch_exceptions=False)  # the same model again: the same run, nothing new
     assert again.exit_code == 0 and "run 1 " in again.output and "tested 0 test sets · skipped 2" in again.output
+    for command in ("runs", "status"):  # the monitoring commands read a database holding an imported run
+        shown = runner.invoke(app, [command, "--db", db])
+        assert shown.exit_code == 0 and "sb3-sac" in shown.output, shown.output
+    quick = runner.invoke(app, ["eval", "-n", "2", "--db", db])  # a quick look: another test set, and said so
+    assert quick.exit_code == 0 and "tested 1 test sets" in quick.output
+    assert ("note: adding 2-episode deterministic tests to 1 run that have 3-episode ones: a separate test set"
+            in " ".join(quick.output.split()))
 
 
 def test_an_imported_baseline_appears_beside_the_experiments_runs(sb3_model, tmp_path):

@@ -33,6 +33,8 @@ class EvalSummary:
     skipped: int = 0
     errors: dict[int, str] = field(default_factory=dict)
     interrupted: bool = False
+    notes: list[str] = field(default_factory=list)
+    """One line per kind of test added beside stored ones of another size."""
 
 
 def plan_requests(db: str, experiment: str | None, episodes: int | None, perturb: bool,
@@ -171,6 +173,28 @@ def _existing_test_sets(tests) -> set[tuple]:
     return {(int(r), k, float(p), float(a), int(n), q) for (_, r, k, p, a, q), n in sizes.items()}
 
 
+def beside_other_sizes(tests: pd.DataFrame, requests: list[EvalRequest]) -> list[str]:
+    """A line per (kind, size) of new test sets that join stored sets of the same kind of another size: they are
+    another test protocol, which the report does not mix in."""
+    if tests.empty or not requests:
+        return []
+    sizes = tests.groupby(["run_id", "kind", "test_set_id"]).size()
+    stored: dict[tuple[int, str], set[int]] = {}
+    for (run, kind, _), n in sizes.items():
+        stored.setdefault((int(run), kind), set()).add(int(n))
+    groups: dict[tuple[str, int], tuple[set[int], set[int]]] = {}
+    for r in requests:
+        other = stored.get((r.run_id, r.kind), set()) - {r.episodes}
+        if other:
+            runs, seen = groups.setdefault((r.kind, r.episodes), (set(), set()))
+            runs.add(r.run_id)
+            seen.update(other)
+    return [f"adding {n}-episode {kind} tests to {len(runs)} run{'s' if len(runs) != 1 else ''} that have"
+            f" {'/'.join(map(str, sorted(seen)))}-episode ones: a separate test set; the report shows the"
+            f" experiment's test_episodes unless asked with `slackrl report --tests {n}`"
+            for (kind, n), (runs, seen) in groups.items()]
+
+
 def run_eval(db: str, experiment: str | None = None, episodes: int | None = None, perturb: bool = False,
              backend: str = "local", workers: int | None = None, device: str = "cpu", address: str | None = None,
              run_id: int | None = None, perturb_squash: str | None = None,
@@ -183,7 +207,7 @@ def run_eval(db: str, experiment: str | None = None, episodes: int | None = None
     check_local_database(db, allow_network_db)
     baselines = pending_baselines(db, experiment) if run_id is None else []
     requests, skipped = plan_requests(db, experiment, episodes, perturb, run_id, perturb_squash)
-    summary = EvalSummary(skipped=skipped)
+    summary = EvalSummary(skipped=skipped, notes=beside_other_sizes(results.tests(db, experiment), requests))
     if not requests and not baselines:
         return summary
     device = resolve_device(device)
