@@ -399,7 +399,7 @@ def report(
 def export(
     experiment: Optional[str] = typer.Option(None, "--experiment", "-e", help="Experiment to export (default: the only one in the database)."),
     format_: ExportFormat = typer.Option(ExportFormat.csv, "--format", help="runs/episodes/tests tables as CSV or Parquet, or TensorBoard event files (one folder per run)."),
-    out: Optional[Path] = typer.Option(None, "--out", help="Output folder.", show_default="<db folder>/<db name>-<experiment>/export"),
+    out: Optional[Path] = typer.Option(None, "--out", help="Output folder.", show_default="<db folder>/<db name>-<experiment>/export/<format>"),
     db: str = DB_OPTION,
     config: Path = CONFIG_OPTION,
     config_hash: Optional[str] = CONFIG_HASH_OPTION,
@@ -410,7 +410,7 @@ def export(
 
     def body() -> None:
         name, selection = selection_for(db, experiment, config, config_hash, all_configs)
-        folder = out if out is not None else default_export_dir(db, name)
+        folder = out if out is not None else default_export_dir(db, name, format_.value)
         written = export_experiment(db, name, format_.value, folder, selection)
         what = "run folders" if format_ is ExportFormat.tensorboard else "files"
         console.print(f"wrote {len(written)} {what} to {folder}", highlight=False)

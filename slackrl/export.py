@@ -22,12 +22,13 @@ FORMATS = ("csv", "parquet", "tensorboard")
 TABLES = ("runs", "episodes", "tests")
 
 
-def default_export_dir(db: str | Path, experiment: str) -> Path:
-    """``<db folder>/<db name>-<experiment>/export``, beside the report."""
+def default_export_dir(db: str | Path, experiment: str, fmt: str = "csv") -> Path:
+    """``<db folder>/<db name>-<experiment>/export/<format>``, beside the report: one folder per format, so
+    that TensorBoard's --logdir holds only event folders."""
     safe = re.sub(r"[^\w.+-]", "_", experiment) or "experiment"
     if str(db) == ":memory:":
-        return Path("results") / safe / "export"
-    return Path(db).parent / f"{Path(db).stem}-{safe}" / "export"
+        return Path("results") / safe / "export" / fmt
+    return Path(db).parent / f"{Path(db).stem}-{safe}" / "export" / fmt
 
 
 def export_tables(db: str | Path | sqlite3.Connection, experiment: str,

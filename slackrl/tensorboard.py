@@ -94,11 +94,27 @@ def _epoch(stamp: Any) -> float:
         return 0.0
 
 
+EVENT_FILES = "events.out.tfevents.*"
+
+
+def clear_events(folder: Path) -> int:
+    """Remove the event files in one run's folder (nothing else); how many went."""
+    removed = 0
+    for path in folder.glob(EVENT_FILES) if folder.is_dir() else ():
+        if path.is_file():
+            path.unlink()
+            removed += 1
+    return removed
+
+
 def write_runs(out_dir: Path, runs, episodes, tests) -> list[Path]:
-    """Event files of these runs (pandas frames as ``slackrl.results`` returns them); return their folders."""
+    """Event files of these runs (pandas frames as ``slackrl.results`` returns them); return their folders.
+    A run's earlier event files in its folder are replaced, so exporting twice shows every curve once."""
     folders = []
     for run in runs.itertuples():
-        events = RunEvents(out_dir / run_folder(run.run_id, run.task, run.method, run.seed, run.variant))
+        folder = out_dir / run_folder(run.run_id, run.task, run.method, run.seed, run.variant)
+        clear_events(folder)
+        events = RunEvents(folder)
         start = _epoch(run.started_at) if isinstance(run.started_at, str) else 0.0
         try:
             for ep in episodes[episodes["run_id"] == run.run_id].itertuples():

@@ -106,6 +106,26 @@ def test_tensorboard_events_read_back_with_cleanrl_tags_and_steps(db, tmp_path):
             assert scalars["eval/weight_episodic_return"] == [(0, 5.0), (1, 6.0)]
 
 
+def test_exporting_twice_keeps_every_curve_once_and_formats_get_their_own_folders(db, tmp_path):
+    pytest.importorskip("tensorboard")
+    folder = tmp_path / "results"
+    copy = folder / "slackrl.db"
+    folder.mkdir()
+    copy.write_bytes(db.read_bytes())
+    for _ in range(2):
+        result = runner.invoke(app, ["export", "--db", str(copy), "-e", "x", "--format", "tensorboard"])
+        assert result.exit_code == 0, result.output
+    logdir = folder / "slackrl-x" / "export" / "tensorboard"
+    assert f"to {logdir}" in " ".join(result.output.split())
+    run = logdir / "Pendulum-v1__sac__0__1"
+    assert len(list(run.glob("events.out.tfevents.*"))) == 1
+    assert [s for s, _ in _scalars(run)["charts/episodic_return"]] == [37, 74, 111, 148, 185]  # five episodes, once
+    assert runner.invoke(app, ["export", "--db", str(copy), "-e", "x"]).exit_code == 0
+    assert sorted(p.name for p in (folder / "slackrl-x" / "export" / "csv").iterdir()) == ["episodes.csv", "runs.csv",
+                                                                                           "tests.csv"]
+    assert sorted(p.name for p in logdir.iterdir()) == ["Pendulum-v1__sac__0__1", "Pendulum-v1__slack__0__2"]
+
+
 def test_unknown_experiment_and_format(db, tmp_path):
     unknown = runner.invoke(app, ["export", "--db", str(db), "-e", "nope", "--out", str(tmp_path)])
     assert unknown.exit_code == 2 and "unknown experiment 'nope'" in unknown.output
