@@ -1,10 +1,14 @@
-# slackrl — the two commands a new user types are `make demo` and `make test`.
+# slackrl — the two commands a new user types are `make demo` and `make test`; `make` alone lists every target.
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: install demo test test-fast reproduce bench bench-precision bench-impedance clean-results
+.PHONY: help install demo test test-fast reproduce bench bench-precision bench-impedance clean-results
+.DEFAULT_GOAL := help
+
+help: ## list the targets with what each does (this list)
+	@awk 'BEGIN {FS = ":[^#]*## "} /^[a-zA-Z_-]+:.*## / {printf "  make %-16s %s\n", $$1, $$2}' $(MAKEFILE_LIST)
 
 install: $(STAMP) ## create .venv (if missing) and install slackrl with its dev extras (torch pinned by constraints.txt)
 

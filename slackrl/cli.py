@@ -105,6 +105,11 @@ class PlotKind(str, enum.Enum):
     violin = "violin"
 
 
+class PerturbSquash(str, enum.Enum):
+    tanh = "tanh"
+    squareplus = "squareplus"
+
+
 class ExportFormat(str, enum.Enum):
     csv = "csv"
     parquet = "parquet"
@@ -219,14 +224,21 @@ def train(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ) -> None:
     """Train an experiment's runs (default: the 'demo' experiment), skipping finished ones."""
-    from slackrl.experiments import select_experiment
-    from slackrl.progress import SweepProgress
-    from slackrl.sweep.scheduler import SweepOptions, run_experiment
 
     def body() -> int:
+        from slackrl.experiments import select_experiment
+
+        if task:  # the task first: a wrong name is the likeliest mistake, and needs no torch to find
+            from slackrl.train.envs import check_task
+
+            for name in task:
+                check_task(name)
         chosen = select_experiment(
             config_path(config), experiment, task, method, seed, steps, episodes, set_, preset.value if preset else None
         )
+        from slackrl.progress import SweepProgress
+        from slackrl.sweep.scheduler import SweepOptions, run_experiment  # torch and gymnasium load here
+
         options = SweepOptions(backend.value, workers, group_size, device.value, address, results_dir=results_dir_for(db),
                                keep_checkpoints=keep_checkpoints, retry_failed=retry_failed,
                                file_prefix=file_prefix_for(db), storage=storage,
@@ -305,11 +317,10 @@ def experiments_(
 @command("eval", cls=Command)
 def eval_(
     experiment: Optional[str] = typer.Option(None, "--experiment", "-e", help="Only this experiment's runs (with --import-sb3: the experiment to add the model to)."),
-    test_episodes: Optional[int] = typer.Option(None, "--test-episodes", "-n", help="Test episodes per run (default: the experiment's test_episodes)."),
-    old_episodes: Optional[int] = typer.Option(None, "--episodes", hidden=True, help="Old spelling of --test-episodes."),
+    test_episodes: Optional[int] = typer.Option(None, "--test-episodes", "--episodes", "-n", help="Test episodes per run (default: the experiment's test_episodes)."),
     perturb: bool = typer.Option(False, "--perturb", help="Also run the perturbed tests (p and amplitude per task)."),
-    perturb_squash: Optional[str] = typer.Option(
-        None, "--perturb-squash", help="Map of the perturbation noise, Box tasks only: tanh or squareplus (default: the experiment's"
+    perturb_squash: Optional[PerturbSquash] = typer.Option(
+        None, "--perturb-squash", help="Map of the perturbation noise, Box tasks only (default: the experiment's"
         " perturb_squash, else each run's own squash)."),
     db: str = DB_OPTION,
     backend: Backend = typer.Option(Backend.local, "--backend", help="local (process pool) or ray."),
@@ -328,9 +339,7 @@ def eval_(
     from slackrl.progress import interrupted_or_failed_status
 
     def body() -> int:
-        if test_episodes is not None and old_episodes is not None:
-            raise ConfigError("give --test-episodes (or -n) once; --episodes is its old spelling")
-        n = test_episodes if test_episodes is not None else old_episodes
+        n = test_episodes
         if render is not None:
             return _render(db, run_id, render)
         if import_sb3 is not None:
@@ -342,7 +351,7 @@ def eval_(
             raise ConfigError("--task and --seed go with --import-sb3")
         else:
             summary = driver.run_eval(db, experiment, n, perturb, backend.value, workers, "cpu", address, run_id,
-                                       perturb_squash, allow_network_db)
+                                       perturb_squash.value if perturb_squash else None, allow_network_db)
         for note in summary.notes:
             err_console.print(f"[yellow]note:[/] {note}", highlight=False)
         console.print(f"tested {len(summary.tested)} test sets · skipped {summary.skipped} already done", highlight=False)

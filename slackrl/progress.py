@@ -4,14 +4,16 @@ lines at a steady interval and per finished run (in a log, CI or a batch job), a
 from __future__ import annotations
 
 import time
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from slackrl.records import Record
-from slackrl.sweep.scheduler import SweepSummary
-from slackrl.store.writer import RunRow
+
+if TYPE_CHECKING:  # the scheduler pulls torch in: `slackrl eval` imports this module for its exit status only
+    from slackrl.store.writer import RunRow
+    from slackrl.sweep.scheduler import SweepSummary
 
 
 LINE_INTERVAL_S = 30.0

@@ -42,7 +42,8 @@ def test_version_and_help():
     report_help = help_of("report").output
     assert "<db folder>/<db name>-<experiment>/report" in report_help and "[episodes|steps]" in report_help
     eval_help = help_of("eval").output
-    assert "--test-episodes" in eval_help and "-n" in eval_help and "--episodes " not in eval_help  # old spelling hidden
+    assert "--test-episodes" in eval_help and "-n" in eval_help and "--episodes" in eval_help  # both spellings shown
+    assert "[tanh|squareplus]" in eval_help
 
 
 def test_shell_completion_script():
@@ -102,7 +103,8 @@ GOOD = '[experiments.e]\ntasks = ["Pendulum-v1"]\nmethods = ["sac"]\nseeds = [0]
         (["--config", "{bad}"], "malformed TOML"),
         (["--config", "{good}", "--experiment", "f"], "unknown experiment 'f'"),
         (["--config", "{good}", "--experiment", "e", "--set", "gama=0.9"], "unknown key 'gama' (did you mean 'gamma'?)"),
-        (["--task", "Pendulm-v1", "--steps", "10"], "unknown task 'Pendulm-v1' (did you mean 'Pendulum-v1'?)"),
+        (["--task", "Pendulm-v1", "--steps", "10"], "unknown task 'Pendulm-v1' (did you mean 'Pendulum-v1', "),
+        (["--task", "hopperm"], "unknown task 'hopperm' (did you mean 'HopperM' (Hopper-v4), "),  # before the budget
         (["--task", "Pendulum-v1", "--method", "sak", "--steps", "10"], "unknown method 'sak'"),
         (["--task", "Pendulum-v1", "--steps", "0"], "steps = 0 is out of range"),
         (["--task", "Pendulum-v1"], "needs a budget"),

@@ -8,6 +8,7 @@ boolean image too: the networks are MLPs).
 from __future__ import annotations
 
 import contextlib
+import difflib
 import functools
 import importlib
 import io
@@ -24,7 +25,7 @@ from gymnasium.envs.registration import load_env_creator
 import slackrl.tasks  # noqa: F401  (registers VariableImpedance-v0)
 from slackrl.conditions import TestCondition
 from slackrl.config import TASK_ALIASES, resolve_task_name
-from slackrl.errors import TaskError, did_you_mean
+from slackrl.errors import TaskError
 from slackrl.records import TaskFacts
 
 
@@ -60,13 +61,6 @@ def _register_minatar() -> bool:
     return True
 
 
-def known_tasks() -> list[str]:
-    """Every registered gymnasium id plus the paper's aliases."""
-    _register_pybullet()
-    _register_minatar()
-    return sorted(set(gym.envs.registry) | set(TASK_ALIASES))
-
-
 def _import_module_of(task: str) -> str:
     """'package.module:Env-v0' imports package.module (which registers Env-v0) and returns 'Env-v0'."""
     module, _, env_id = task.partition(":")
@@ -90,8 +84,26 @@ def check_task(task: str) -> str:
     if resolved.startswith("MinAtar/") and not _register_minatar():
         raise TaskError(f"task '{task}' needs minatar: pip install 'slackrl[discrete]' (or pip install minatar)")
     if resolved not in gym.envs.registry:
-        raise TaskError(f"unknown task '{task}'{did_you_mean(task, known_tasks())}")
+        raise TaskError(unknown_task_message(task))
     return resolved
+
+
+def close_tasks(name: str, n: int = 3) -> list[str]:
+    """Up to ``n`` registered ids and aliases close to ``name`` (an alias with its id), found without importing
+    PyBullet or MinAtar (their ids count through the aliases)."""
+    names = sorted(set(gym.envs.registry) | set(TASK_ALIASES) | set(TASK_ALIASES.values()))
+    lowered = {c.lower(): c for c in names}
+    matches = [lowered[m] for m in difflib.get_close_matches(name.lower(), list(lowered), n=n, cutoff=0.6)]
+    return [f"'{m}' ({TASK_ALIASES[m]})" if m in TASK_ALIASES else f"'{m}'" for m in matches]
+
+
+def unknown_task_message(task: str) -> str:
+    """'unknown task 'X' (did you mean 'A' or 'B'?); `slackrl tasks` lists them'."""
+    close = close_tasks(task)
+    hint = ""
+    if close:
+        hint = f" (did you mean {close[0] if len(close) == 1 else ', '.join(close[:-1]) + ' or ' + close[-1]}?)"
+    return f"unknown task '{task}'{hint}; `slackrl tasks` lists the tasks slackrl knows"
 
 
 @dataclass(frozen=True)
