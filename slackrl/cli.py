@@ -1,5 +1,6 @@
-"""The command line: thin Typer commands over the library (train, runs, status, eval, report, experiments,
-export, prune, delete)."""
+"""The command line: thin Typer commands over the library (train, runs, status, tasks, eval, report, experiments,
+export, prune, delete). Each command imports what it needs when it runs, so a usage error answers before torch,
+gymnasium or a simulator loads."""
 
 from __future__ import annotations
 
@@ -314,6 +315,32 @@ def experiments_(
     guarded(body)
 
 
+@command(cls=Command)
+def tasks(
+    names: Optional[List[str]] = typer.Argument(None, help="Only these tasks (gymnasium ids or the paper's aliases)."),
+    config: Path = CONFIG_OPTION,
+) -> None:
+    """The tasks slackrl knows: gymnasium id, the paper's aliases, action space, |A|, simulator, what each needs.
+
+    Without names: the aliases' tasks and every task experiments.toml names (each built once to read its spaces)."""
+
+    def body() -> None:
+        from slackrl.catalogue import describe, known_task_ids, tasks_table
+        from slackrl.train.envs import check_task
+
+        if names:
+            for name in names:
+                check_task(name)
+            chosen = list(dict.fromkeys(names))
+        else:
+            from slackrl.experiments import load_experiments
+
+            chosen = known_task_ids(t for e in load_experiments(config_path(config)).values() for t in e.tasks)
+        console.print(tasks_table(describe(t) for t in chosen))
+
+    guarded(body)
+
+
 @command("eval", cls=Command)
 def eval_(
     experiment: Optional[str] = typer.Option(None, "--experiment", "-e", help="Only this experiment's runs (with --import-sb3: the experiment to add the model to)."),
@@ -427,9 +454,9 @@ def export(
     guarded(body)
 
 
-def _print_plan(plan, done: bool) -> None:
-    verb = "deleted" if done else "would delete"
-    console.print(f"{verb} {plan.summary()}" + ("" if done or plan.empty else " (a dry run: pass --yes to delete them)"),
+def _print_plan(plan, done: bool, dry_run: bool = False) -> None:
+    verb = "deleted" if done else "would delete" if dry_run else "about to delete"
+    console.print(f"{verb} {plan.summary()}" + (" (a dry run: pass --yes to delete them)" if dry_run and not plan.empty else ""),
                   highlight=False)
     for run in plan.runs:
         console.print(f"  run {run.run_id}  {run.experiment}  {run.task} {run.method} seed {run.seed}  {run.status}"
@@ -470,7 +497,7 @@ def prune(
                               failed=not keep_failed)
 
         if not yes:
-            _print_plan(make(db), done=False)
+            _print_plan(make(db), done=False, dry_run=True)
             return
         conn = connect(db)
         try:

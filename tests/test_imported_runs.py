@@ -44,6 +44,9 @@ def test_every_read_command_works_with_an_imported_run(db, tmp_path):
     assert "sb3-sac" in pd.read_csv(tmp_path / "csv" / "runs.csv")["method"].tolist()
     prune = invoke("prune", "--db", db)
     assert prune.exit_code == 0 and "would delete" in prune.output
+    asked = invoke("delete", "--run", "9", "--db", db, input="n\n")
+    assert asked.exit_code == 1 and "about to delete 1 run, 0 configs, 0 files\n" in asked.output
+    assert "delete them? [y/N]" in asked.output and "dry run" not in asked.output  # it asks; it is no dry run
     delete = invoke("delete", "--run", "9", "--yes", "--db", db)
     assert delete.exit_code == 0 and "deleted 1 run" in delete.output
     assert 9 not in set(results.runs(db)["run_id"]) and len(results.runs(db)) == 8  # the others untouched
