@@ -411,10 +411,10 @@ def report(
     Runs shown: those of the config experiments.toml defines now, else of the config most recently trained."""
 
     def body() -> None:
-        from slackrl.algo.temperature import delta_loss_curves
         from slackrl.report import build_report, parse_formats
 
         name, selection = selection_for(db, experiment, config, config_hash, all_configs)
+        from slackrl.algo.temperature import delta_loss_curves  # torch: once the experiment is known
         result = build_report(db, name, out_dir=out, x=x.value if x else None, formats=parse_formats(formats),
                               smooth=smooth, kind=kind.value, selection=selection,
                               delta_loss_curves=delta_loss_curves(), test_episodes=tests)
