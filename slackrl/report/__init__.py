@@ -111,6 +111,13 @@ FIGURE_CAPTIONS = {
     "extra_delta": ("Extra: mean slack Δ over training",
                     "Episodic mean of Δ(s) for slack runs (SAC has none). Dashed: the upper bound Δ̄ = |A| ln 2 − H* "
                     "(ln |A| − H* for discrete actions)."),
+    "extra_nu_optimizer": ("Extra: AdaTerm's degrees of freedom ν over training",
+                           "The median over a run's parameter tensors (actor, critics, temperature) of AdaTerm's ν at "
+                           "each episode's end: median and interquartile range over seeds. ν starts at k + ε ≈ 1; it "
+                           "grows while gradients look like the past ones and falls at outliers (more robust)."),
+    "extra_nu_target": ("Extra: the target rule's degrees of freedom ν over training",
+                        "The median over a run's critic tensors of AT-/CAT-soft's ν at each episode's end: median and "
+                        "interquartile range over seeds. Large ν: the target update approaches Polyak averaging."),
     "fig_test_episode": ("Table I's test conditions: one test episode per method",
                          "Tracking error (dashed: the 0.05 m threshold of eq. 14) and impedance (k_p, k_d per axis: solid "
                          "x, dashed y, dotted z) over one test episode of each method, the same trajectory for each "
@@ -227,6 +234,9 @@ def build_report(db: str | Path | sqlite3.Connection, experiment: str | None = N
             emit("extra_delta", figures.delta_figure(data, x, smooth), smooth_note)
         else:
             result.missing.append("Δ figure not drawn: no slack run recorded Δ")
+        for column in ("nu_optimizer", "nu_target"):
+            if column in data.episodes and data.episodes[column].notna().any():
+                emit(f"extra_{column}", figures.dof_figure(data, column, x, smooth), smooth_note)
 
     pairs = aggregate_pairs(statistics.aggregate)
     if pairs:
@@ -237,7 +247,7 @@ def build_report(db: str | Path | sqlite3.Connection, experiment: str | None = N
         shown = conditions.traced_episodes(data.traces, table1)
         if shown:
             emit("fig_test_episode", figures.trace_figure(shown, str(table1["test"].iloc[0])))
-        result.paths.extend(conditions.write(out, table1, data.experiment))
+        result.paths.extend(conditions.write(out, table1, data.experiment, conditions.revision_note(data.runs)))
 
     result.paths.extend(write_statistics(out, statistics, data))
     if statistics.baseline is None:
@@ -245,7 +255,8 @@ def build_report(db: str | Path | sqlite3.Connection, experiment: str | None = N
 
     sections = statistics_sections(statistics, data)
     if not table1.empty:
-        sections.insert(0, ("Table I: test conditions", f"<p>{escape(conditions.NOTE)}</p>"
+        sections.insert(0, ("Table I: test conditions", f"<p>{escape(conditions.NOTE)}"
+                                                        f" {escape(conditions.revision_note(data.runs))}</p>"
                                                         + conditions.html_table(table1)))
     page = html.render(data.experiment, data.description, entries, sections, tables.run_counts(data),
                        result.missing, data.config, run_configs(data), runs_note(data))

@@ -40,7 +40,8 @@ def test_sets(tests: pd.DataFrame) -> pd.DataFrame:
     """One row per stored test set: its ids, task, kind, perturbation and number of episodes."""
     if tests.empty:
         return pd.DataFrame(columns=SET_COLUMNS + ["episodes"])
-    return tests.groupby(SET_COLUMNS, as_index=False, dropna=False).size().rename(columns={"size": "episodes"})
+    frame = tests.assign(perturb_squash=tests["perturb_squash"].fillna("").astype(str))  # a CSV reads '' as NaN
+    return frame.groupby(SET_COLUMNS, as_index=False, dropna=False).size().rename(columns={"size": "episodes"})
 
 
 @dataclass
@@ -80,14 +81,14 @@ def choose_protocols(tests: pd.DataFrame, configured: int | None, asked: int | N
             runs=("run_id", "nunique"), newest=("test_set_id", "max"))
         best = ranked.sort_values(["runs", "episodes", "newest"], ascending=False).iloc[0]
         protocol = Protocol(task, kind, int(best["episodes"]), float(best["p"]), float(best["amplitude"]),
-                            str(best["perturb_squash"] or ""))
+                            str(best["perturb_squash"]))
         same = (group[key[0]] == protocol.episodes) & (group["p"] == protocol.p) & \
-               (group["amplitude"] == protocol.amplitude) & (group["perturb_squash"].fillna("") == protocol.perturb_squash)
+               (group["amplitude"] == protocol.amplitude) & (group["perturb_squash"] == protocol.perturb_squash)
         keep += list(group[same].groupby("run_id")["test_set_id"].max())
         protocols.append(protocol)
         others = group[~same]
         for sig, other in others.groupby(key, dropna=False):
-            described = Protocol(task, kind, int(sig[0]), float(sig[1]), float(sig[2]), str(sig[3] or "")).describe()
+            described = Protocol(task, kind, int(sig[0]), float(sig[1]), float(sig[2]), str(sig[3])).describe()
             runs = other["run_id"].nunique()
             left_out.append(f"{labels.get(task, task)} {kind} tests of {described} ({runs} run{'s' if runs != 1 else ''})"
                             f" left out: the report shows {protocol.describe()}"
