@@ -3,6 +3,7 @@ lines at a steady interval and per finished run (in a log, CI or a batch job), a
 
 from __future__ import annotations
 
+import threading
 import time
 from typing import TYPE_CHECKING, Callable
 
@@ -29,10 +30,11 @@ class SweepProgress:
     """Advances by env steps (or episodes, for episode budgets) as records arrive.
 
     On a terminal: a rich progress bar. Otherwise (``make demo > log``, CI, Slurm) one plain line every
-    ``interval`` seconds and one per finished run. ``enabled=False`` (``--quiet``) shows neither."""
+    ``interval`` seconds and one per finished run; a background thread keeps the interval while no record arrives
+    (``ticker=False``: lines only as records arrive). ``enabled=False`` (``--quiet``) shows neither."""
 
     def __init__(self, console: Console, enabled: bool = True, interval: float = LINE_INTERVAL_S,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, ticker: bool = True) -> None:
         self.console, self.enabled = console, enabled
         self.lines = enabled and not console.is_terminal
         self.progress = Progress(
@@ -49,16 +51,39 @@ class SweepProgress:
         self.episodes = 0
         self.latest = ""
         self.total, self.unit = 0, "units"
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._ticker = threading.Thread(target=self._tick_loop, name="progress-lines", daemon=True) \
+            if self.lines and ticker else None
 
     def __enter__(self) -> "SweepProgress":
         self.progress.__enter__()
+        if self._ticker is not None:
+            self._ticker.start()
         return self
 
     def __exit__(self, *exc) -> None:
+        if self._ticker is not None and self._ticker.is_alive():
+            self._stop.set()
+            self._ticker.join()
         self.progress.__exit__(*exc)
+
+    def _tick_loop(self) -> None:
+        while not self._stop.wait(min(1.0, self.interval)):
+            self.tick()
+
+    def tick(self) -> None:
+        """A line when ``interval`` seconds passed since the last one, whether records arrived or not."""
+        with self._lock:
+            if self.bar is not None and self.runs and self.clock() - self.last_line >= self.interval:
+                self._line()
 
     def plan(self, rows: list[RunRow]) -> None:
         """Size the bar for the runs about to train."""
+        with self._lock:
+            self._plan(rows)
+
+    def _plan(self, rows: list[RunRow]) -> None:
         self.runs = {r.run_id: r for r in rows}
         units = {r.spec.budget.unit for r in rows}
         unit = units.pop() if len(units) == 1 else "units"
@@ -70,6 +95,10 @@ class SweepProgress:
             self._line()
 
     def update(self, records: list[Record]) -> None:
+        with self._lock:
+            self._update(records)
+
+    def _update(self, records: list[Record]) -> None:
         if self.bar is None:
             return
         for record in records:

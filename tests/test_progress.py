@@ -36,7 +36,7 @@ def episode(run_id: int, step: int) -> Record:
 
 def test_plain_lines_every_interval_and_per_finished_run_when_not_a_terminal():
     out, clock = io.StringIO(), Clock()
-    progress = SweepProgress(Console(file=out, width=200), interval=30.0, clock=clock)
+    progress = SweepProgress(Console(file=out, width=200), interval=30.0, clock=clock, ticker=False)
     with progress:
         progress.plan(rows())
         clock.now += 10
@@ -54,6 +54,24 @@ def test_plain_lines_every_interval_and_per_finished_run_when_not_a_terminal():
     assert lines[2].startswith("training 2 runs: 1200/2000 steps (60%) · 1 finished · elapsed 0m40s · ETA 0m27s"
                                " · run 1 finished (Pendulum-v1 sac seed 0)")
     assert len(lines) == 3 and "\x1b" not in out.getvalue()  # no bar, no terminal control codes
+
+
+def test_a_line_keeps_coming_while_no_record_arrives():
+    out, clock = io.StringIO(), Clock()
+    progress = SweepProgress(Console(file=out, width=200), interval=30.0, clock=clock, ticker=False)
+    with progress:
+        progress.plan(rows())
+        clock.now += 29
+        progress.tick()  # not yet
+        clock.now += 2
+        progress.tick()  # 31 s without a record: the line anyway
+        progress.tick()  # and not twice
+    lines = out.getvalue().splitlines()
+    assert lines[1:] == ["training 2 runs: 0/2000 steps (0%) · 0 finished · elapsed 0m31s · ETA ?"]
+    ticking = SweepProgress(Console(file=io.StringIO()), interval=30.0)
+    with ticking:  # the thread that calls tick() runs while the sweep does, and stops with it
+        assert ticking._ticker.is_alive()
+    assert not ticking._ticker.is_alive()
 
 
 def test_quiet_prints_nothing_and_a_terminal_gets_the_bar_not_lines():
