@@ -40,7 +40,9 @@ def test_sets(tests: pd.DataFrame) -> pd.DataFrame:
     """One row per stored test set: its ids, task, kind, perturbation and number of episodes."""
     if tests.empty:
         return pd.DataFrame(columns=SET_COLUMNS + ["episodes"])
-    frame = tests.assign(perturb_squash=tests["perturb_squash"].fillna("").astype(str))  # a CSV reads '' as NaN
+    defaults = {"p": 0.0, "amplitude": 0.0, "perturb_squash": ""}  # frames from before slackrl recorded them
+    frame = tests.assign(**{c: v for c, v in defaults.items() if c not in tests})
+    frame["perturb_squash"] = frame["perturb_squash"].fillna("").astype(str)  # a CSV reads '' as NaN
     return frame.groupby(SET_COLUMNS, as_index=False, dropna=False).size().rename(columns={"size": "episodes"})
 
 
