@@ -104,7 +104,8 @@ def summary(protocols: list[Protocol], labels: dict[str, str] | None = None) -> 
     (Pendulum-v1), 0.05 (HopperM), amplitude 0.2, tanh' style, tasks named only where they differ."""
     labels = labels or {}
     parts = []
-    for kind in dict.fromkeys(p.kind for p in protocols):
+    kinds = dict.fromkeys(p.kind for p in protocols)
+    for kind in sorted(kinds, key=lambda k: (k != "deterministic", k != "perturbed")):  # then conditions, as stored
         of_kind = [p for p in protocols if p.kind == kind]
         texts: dict[str, list[str]] = {}
         for p in of_kind:
