@@ -50,7 +50,8 @@ def run_progress(db: str, experiment: str | None) -> pd.DataFrame:
             # finished: 100 % (a steps budget ends mid-episode; a baseline or imported run trains nothing here)
             progress=1.0 if run.status == "finished" or not budget["amount"] else done / budget["amount"],
             remaining=max(budget["amount"] - done, 0), unit=budget["unit"], rate=rate, raw_rate=raw_rate,
-            error=run.error or "", precision=_precision_cell(train.get("precision"), run.precision),
+            error=run.error if isinstance(run.error, str) else "",
+            precision=_precision_cell(train.get("precision"), run.precision),
         ))
     frame = pd.DataFrame(rows)
     measured = frame[frame["rate"] > 0].groupby(["task", "unit"])["rate"].median()

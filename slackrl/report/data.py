@@ -175,6 +175,7 @@ def assemble(name: str, description: str, config: dict[str, Any], runs: pd.DataF
     :func:`slackrl.export.read_tables`); ``config`` is the experiment's definition; one test protocol per task and
     kind (``test_episodes`` episodes, default the experiment's count). SlackrlError when there is nothing to report."""
     runs, episodes, tests = (with_variant_in_method(f.reset_index(drop=True)) for f in (runs, episodes, tests))
+    tests = with_l2_action_norm(tests, runs)
     configured = config.get("test_episodes")
     chosen_tests = choose_protocols(tests, configured if isinstance(configured, int) else None, test_episodes,
                                     {t: SHORT_NAMES.get(t, t) for t in set(runs["task"])})
@@ -196,6 +197,16 @@ def assemble(name: str, description: str, config: dict[str, Any], runs: pd.DataF
                       protocols=chosen_tests.protocols, left_out_tests=chosen_tests.left_out)
     data.missing = missing_notes(data)
     return data
+
+
+def with_l2_action_norm(tests: pd.DataFrame, runs: pd.DataFrame) -> pd.DataFrame:
+    """``tests`` with ``action_norm_l2`` = ‖a‖₂ = action_norm · √|A| for Box actions (NaN for discrete ones and where
+    |A| was not recorded): the paper's Table I scale beside the normalised one."""
+    if tests.empty or "act_dim" not in runs or "action_norm" not in tests:
+        return tests.assign(action_norm_l2=np.nan)
+    box = runs[runs.get("action_space", pd.Series("box", index=runs.index)).fillna("box") != "discrete"]
+    dims = box.set_index("run_id")["act_dim"].astype(float)
+    return tests.assign(action_norm_l2=tests["action_norm"] * np.sqrt(tests["run_id"].map(dims)))
 
 
 def _task_meta(task: str, task_runs: pd.DataFrame) -> TaskMeta:

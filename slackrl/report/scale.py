@@ -22,8 +22,6 @@ LABEL = "Score (0 = untrained, 1 = best run)"
 """The axis label of every figure on this scale."""
 DIFFERENCE_LABEL = "Change (units of best run − untrained)"
 """The label of a difference of scores (the perturbation drop) on this scale."""
-FIGURE_LABEL = "Test return, min–max per task"
-"""The label of Figs. 4 and 6's scale (min and max over the task's test scores of both kinds)."""
 NOTE = ("Aggregates: each task's scores on the scale 0 = untrained (median return of its runs' first training "
         "episode), 1 = best run (highest test score of any kind or final training return of its runs); the "
         "perturbation drop in units of that range.")
