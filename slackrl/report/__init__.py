@@ -20,7 +20,7 @@ import numpy as np
 from slackrl.atomicfile import own_folder, write_atomic
 from slackrl.errors import ConfigError, SlackrlError
 from slackrl.report import data as rdata
-from slackrl.report import conditions, figures, html, protocols, scale, stats, tables
+from slackrl.report import conditions, figures, html, protocols, stats, tables
 from slackrl.report.data import ReportData, load
 from slackrl.store.selection import Definition, Selection
 from slackrl.report.stats import DEFAULT_REPS
