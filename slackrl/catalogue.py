@@ -6,8 +6,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Iterable
 
-from rich.markup import escape
 from rich.table import Table
+from rich.text import Text
 
 from slackrl.config import TASK_ALIASES, resolve_task_name
 from slackrl.errors import SlackrlError
@@ -62,6 +62,6 @@ def tasks_table(entries: Iterable[TaskEntry]) -> Table:
     for col in ("task", "aliases", "action space", "|A|", "simulator", "needs"):
         table.add_column(col, overflow="fold")
     for e in entries:
-        table.add_row(*(escape(c) for c in (e.task, ", ".join(e.aliases), e.action_space,
-                                            "" if e.act_dim is None else str(e.act_dim), e.simulator, e.needs)))
+        table.add_row(*(Text(c) for c in (e.task, ", ".join(e.aliases), e.action_space,
+                                          "" if e.act_dim is None else str(e.act_dim), e.simulator, e.needs)))
     return table

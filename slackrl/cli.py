@@ -389,7 +389,7 @@ def eval_(
             summary = driver.run_eval(db, experiment, n, perturb, backend.value, workers, "cpu", address, run_id,
                                        perturb_squash.value if perturb_squash else None, allow_network_db)
         for note in summary.notes:
-            err_console.print(f"[yellow]note:[/] {note}", highlight=False)
+            err_console.print(labelled("note:", "yellow", note), highlight=False)
         console.print(f"tested {len(summary.tested)} test sets · skipped {summary.skipped} already done", highlight=False)
         for rid, error in summary.errors.items():
             err_console.print(labelled(f"run {rid}:", "red", error), highlight=False)
