@@ -34,11 +34,17 @@ def episode(run_id: int, step: int) -> Record:
     return Record("episode", run_id, {"episode": step // 200 - 1, "env_step": step, "episode_return": -150.0})
 
 
-def test_plain_lines_every_interval_and_per_finished_run_when_not_a_terminal():
+def planned() -> tuple[io.StringIO, Clock, SweepProgress]:
+    """A non-terminal progress with a hand-moved clock and no ticker thread, planned for ``rows()``."""
     out, clock = io.StringIO(), Clock()
     progress = SweepProgress(Console(file=out, width=200), interval=30.0, clock=clock, ticker=False)
+    progress.plan(rows())
+    return out, clock, progress
+
+
+def test_plain_lines_every_interval_and_per_finished_run_when_not_a_terminal():
+    out, clock, progress = planned()
     with progress:
-        progress.plan(rows())
         clock.now += 10
         progress.update([episode(1, 200)])  # 10 s after the first line: nothing yet
         assert out.getvalue().count("\n") == 1
@@ -57,10 +63,8 @@ def test_plain_lines_every_interval_and_per_finished_run_when_not_a_terminal():
 
 
 def test_a_line_keeps_coming_while_no_record_arrives():
-    out, clock = io.StringIO(), Clock()
-    progress = SweepProgress(Console(file=out, width=200), interval=30.0, clock=clock, ticker=False)
+    out, clock, progress = planned()
     with progress:
-        progress.plan(rows())
         clock.now += 29
         progress.tick()  # not yet
         clock.now += 2
