@@ -1,5 +1,6 @@
-"""The command line: thin Typer commands over the library (train, runs, status, eval, report, experiments,
-export, prune, delete)."""
+"""The command line: thin Typer commands over the library (train, runs, status, tasks, eval, report, experiments,
+export, prune, delete). Each command imports what it needs when it runs, so a usage error answers before torch,
+gymnasium or a simulator loads."""
 
 from __future__ import annotations
 
@@ -104,6 +105,11 @@ class XAxis(str, enum.Enum):
 class PlotKind(str, enum.Enum):
     box = "box"
     violin = "violin"
+
+
+class PerturbSquash(str, enum.Enum):
+    tanh = "tanh"
+    squareplus = "squareplus"
 
 
 class ExportFormat(str, enum.Enum):
@@ -237,17 +243,23 @@ def train(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ) -> None:
     """Train an experiment's runs (default: the 'demo' experiment), skipping finished ones."""
-    from slackrl.train.runtime import prefer_passive_waits
-
-    prefer_passive_waits()  # before torch loads (the imports below load it)
-    from slackrl.experiments import select_experiment
-    from slackrl.progress import SweepProgress
-    from slackrl.sweep.scheduler import SweepOptions, run_experiment
 
     def body() -> int:
+        from slackrl.experiments import select_experiment
+        from slackrl.train.runtime import prefer_passive_waits
+
+        prefer_passive_waits()  # before torch loads (the scheduler's import below loads it)
+        if task:  # the task first: a wrong name is the likeliest mistake, and needs no torch to find
+            from slackrl.train.envs import check_task
+
+            for name in task:
+                check_task(name)
         chosen = select_experiment(
             config_path(config), experiment, task, method, seed, steps, episodes, set_, preset.value if preset else None
         )
+        from slackrl.progress import SweepProgress
+        from slackrl.sweep.scheduler import SweepOptions, run_experiment  # torch and gymnasium load here
+
         options = SweepOptions(backend.value, workers, group_size, device.value, address, results_dir=results_dir_for(db),
                                keep_checkpoints=keep_checkpoints, retry_failed=retry_failed,
                                file_prefix=file_prefix_for(db), storage=storage,
@@ -323,14 +335,39 @@ def experiments_(
     guarded(body)
 
 
+@command(cls=Command)
+def tasks(
+    names: Optional[List[str]] = typer.Argument(None, help="Only these tasks (gymnasium ids or the paper's aliases)."),
+    config: Path = CONFIG_OPTION,
+) -> None:
+    """The tasks slackrl knows: gymnasium id, the paper's aliases, action space, |A|, simulator, what each needs.
+
+    Without names: the aliases' tasks and every task experiments.toml names (each built once to read its spaces)."""
+
+    def body() -> None:
+        from slackrl.catalogue import describe, known_task_ids, tasks_table
+        from slackrl.train.envs import check_task
+
+        if names:
+            for name in names:
+                check_task(name)
+            chosen = list(dict.fromkeys(names))
+        else:
+            from slackrl.experiments import load_experiments
+
+            chosen = known_task_ids(t for e in load_experiments(config_path(config)).values() for t in e.tasks)
+        console.print(tasks_table(describe(t) for t in chosen))
+
+    guarded(body)
+
+
 @command("eval", cls=Command)
 def eval_(
     experiment: Optional[str] = typer.Option(None, "--experiment", "-e", help="Only this experiment's runs (with --import-sb3: the experiment to add the model to)."),
-    test_episodes: Optional[int] = typer.Option(None, "--test-episodes", "-n", help="Test episodes per run (default: the experiment's test_episodes)."),
-    old_episodes: Optional[int] = typer.Option(None, "--episodes", hidden=True, help="Old spelling of --test-episodes."),
+    test_episodes: Optional[int] = typer.Option(None, "--test-episodes", "--episodes", "-n", help="Test episodes per run (default: the experiment's test_episodes)."),
     perturb: bool = typer.Option(False, "--perturb", help="Also run the perturbed tests (p and amplitude per task)."),
-    perturb_squash: Optional[str] = typer.Option(
-        None, "--perturb-squash", help="Map of the perturbation noise, Box tasks only: tanh or squareplus (default: the experiment's"
+    perturb_squash: Optional[PerturbSquash] = typer.Option(
+        None, "--perturb-squash", help="Map of the perturbation noise, Box tasks only (default: the experiment's"
         " perturb_squash, else each run's own squash)."),
     db: str = DB_OPTION,
     backend: Backend = typer.Option(Backend.local, "--backend", help="local (process pool) or ray."),
@@ -349,9 +386,7 @@ def eval_(
     from slackrl.progress import interrupted_or_failed_status
 
     def body() -> int:
-        if test_episodes is not None and old_episodes is not None:
-            raise ConfigError("give --test-episodes (or -n) once; --episodes is its old spelling")
-        n = test_episodes if test_episodes is not None else old_episodes
+        n = test_episodes
         if render is not None:
             return _render(db, run_id, render)
         if import_sb3 is not None:
@@ -363,7 +398,9 @@ def eval_(
             raise ConfigError("--task and --seed go with --import-sb3")
         else:
             summary = driver.run_eval(db, experiment, n, perturb, backend.value, workers, "cpu", address, run_id,
-                                       perturb_squash, allow_network_db)
+                                       perturb_squash.value if perturb_squash else None, allow_network_db)
+        for note in summary.notes:
+            err_console.print(labelled("note:", "yellow", note), highlight=False)
         console.print(f"tested {len(summary.tested)} test sets · skipped {summary.skipped} already done", highlight=False)
         for rid, error in summary.errors.items():
             err_console.print(labelled(f"run {rid}:", "red", error), highlight=False)
@@ -386,20 +423,26 @@ def report(
     formats: str = typer.Option("png", "--format", help="Figure formats, comma-separated: png,pdf,svg."),
     smooth: int = typer.Option(1, "--smooth", help="Trailing moving-average window of the curves in episodes (1 = none)."),
     kind: PlotKind = typer.Option(PlotKind.box, "--kind", help="Test figures as box or violin plots."),
+    tests: Optional[int] = typer.Option(None, "--tests", help="Show the tests of this many episodes (default: the"
+                                        " experiment's test_episodes); other test sets are left out and named."),
 ) -> None:
     """Figures 1–6, statistics (CSV, Markdown) and a self-contained report.html for one experiment.
 
     Runs shown: those of the config experiments.toml defines now, else of the config most recently trained."""
 
     def body() -> None:
-        from slackrl.algo.temperature import delta_loss_curves
         from slackrl.report import build_report, parse_formats
 
         name, selection = selection_for(db, experiment, config, config_hash, all_configs)
+        from slackrl.algo.temperature import delta_loss_curves  # torch: once the experiment is known
         result = build_report(db, name, out_dir=out, x=x.value if x else None, formats=parse_formats(formats),
                               smooth=smooth, kind=kind.value, selection=selection,
-                              delta_loss_curves=delta_loss_curves())
+                              delta_loss_curves=delta_loss_curves(), test_episodes=tests)
         console.print(f"wrote {len(result.paths)} files to {result.out_dir}; open {result.html}", highlight=False)
+        if result.tests:
+            console.print(f"tests shown: {result.tests}", highlight=False)
+        for note in result.left_out_tests:
+            console.print(f"note: {note}", highlight=False)
         if result.superseded:
             console.print(f"note: {result.superseded}", highlight=False)
         for note in result.missing:
@@ -436,7 +479,7 @@ def reproduce(
 def export(
     experiment: Optional[str] = typer.Option(None, "--experiment", "-e", help="Experiment to export (default: the only one in the database)."),
     format_: ExportFormat = typer.Option(ExportFormat.csv, "--format", help="runs/episodes/tests tables as CSV or Parquet, or TensorBoard event files (one folder per run)."),
-    out: Optional[Path] = typer.Option(None, "--out", help="Output folder.", show_default="<db folder>/<db name>-<experiment>/export"),
+    out: Optional[Path] = typer.Option(None, "--out", help="Output folder.", show_default="<db folder>/<db name>-<experiment>/export/<format>"),
     db: str = DB_OPTION,
     config: Path = CONFIG_OPTION,
     config_hash: Optional[str] = CONFIG_HASH_OPTION,
@@ -448,7 +491,7 @@ def export(
 
     def body() -> None:
         name, selection = selection_for(db, experiment, config, config_hash, all_configs)
-        folder = out if out is not None else default_export_dir(db, name)
+        folder = out if out is not None else default_export_dir(db, name, format_.value)
         written = export_experiment(db, name, format_.value, folder, selection)
         what = "run folders" if format_ is ExportFormat.tensorboard else "files"
         console.print(f"wrote {len(written)} {what} to {folder}", highlight=False)
@@ -456,9 +499,9 @@ def export(
     guarded(body)
 
 
-def _print_plan(plan, done: bool) -> None:
-    verb = "deleted" if done else "would delete"
-    console.print(f"{verb} {plan.summary()}" + ("" if done or plan.empty else " (a dry run: pass --yes to delete them)"),
+def _print_plan(plan, done: bool, dry_run: bool = False) -> None:
+    verb = "deleted" if done else "would delete" if dry_run else "about to delete"
+    console.print(f"{verb} {plan.summary()}" + (" (a dry run: pass --yes to delete them)" if dry_run and not plan.empty else ""),
                   highlight=False)
     for run in plan.runs:
         console.print(f"  run {run.run_id}  {run.experiment}  {run.task} {run.method} seed {run.seed}  {run.status}"
@@ -498,7 +541,7 @@ def prune(
                               failed=not keep_failed)
 
         if not yes:
-            _print_plan(make(db), done=False)
+            _print_plan(make(db), done=False, dry_run=True)
             return
         conn = connect(db)
         try:

@@ -13,8 +13,9 @@ import pandas as pd
 from slackrl.conditions import BASELINE_METHOD
 from slackrl.config import METHODS, TASK_ALIASES, TRAIN_FIELDS, default_target_entropy
 from slackrl.errors import ConfigError, SlackrlError, did_you_mean
+from slackrl.report.protocols import Protocol, choose_protocols
 from slackrl.store import results
-from slackrl.store.selection import Selection, choose
+from slackrl.store.selection import IMPORTED, Selection, choose
 from slackrl.store.source import Database
 
 SIMULATORS = ("MuJoCo", "PyBullet", "MinAtar", "Other")
@@ -66,6 +67,10 @@ class ReportData:
     """run_id → the config each shown run belongs to (the Runs table's first column)."""
     traces: pd.DataFrame = field(default_factory=pd.DataFrame)
     """Per-step signals of traced test episodes (tasks with test conditions)."""
+    protocols: list[Protocol] = field(default_factory=list)
+    """The test protocol shown per task and kind (see :mod:`slackrl.report.protocols`)."""
+    left_out_tests: list[str] = field(default_factory=list)
+    """One line per group of test sets of another protocol, left out."""
 
 
 def simulator_of(task: str, task_runs: pd.DataFrame | None = None) -> str:
@@ -137,9 +142,10 @@ def _one_line(text: Any, limit: int = 120) -> str:
 
 
 def load(db: Database, experiment: str | None,
-         selection: Selection | None = None) -> ReportData:
+         selection: Selection | None = None, test_episodes: int | None = None) -> ReportData:
     """Read one experiment's chosen runs (see :mod:`slackrl.report.selection`; by default its config most
-    recently trained); SlackrlError when it is unknown or has no results."""
+    recently trained) and one test protocol per task and kind (``test_episodes`` episodes, default the
+    experiment's configured count); SlackrlError when it is unknown or has no results."""
     name = resolve_experiment(db, experiment)
     exp_row = results.experiments(db).set_index("name").loc[name]
     all_runs = results.runs(db, name)
@@ -156,22 +162,23 @@ def load(db: Database, experiment: str | None,
     tests = results.tests(db, name)
     data = assemble(name, str(exp_row["description"] or ""), chosen.config, runs,
                     episodes[episodes["run_id"].isin(chosen.run_ids)], tests[tests["run_id"].isin(chosen.run_ids)],
-                    results.traces(db, name))
+                    results.traces(db, name), test_episodes)
     data.config_hash, data.config_label = chosen.config_hash, chosen.label
     data.superseded, data.run_config = chosen.superseded, chosen.run_config
     return data
 
 
 def assemble(name: str, description: str, config: dict[str, Any], runs: pd.DataFrame, episodes: pd.DataFrame,
-             tests: pd.DataFrame, traces: pd.DataFrame | None = None) -> ReportData:
+             tests: pd.DataFrame, traces: pd.DataFrame | None = None, test_episodes: int | None = None) -> ReportData:
     """The report's data from the read API's frames of the chosen runs (from the store, or from an export of them:
-    :func:`slackrl.export.read_tables`); ``config`` is the experiment's definition. SlackrlError when there is nothing
-    to report."""
+    :func:`slackrl.export.read_tables`); ``config`` is the experiment's definition; one test protocol per task and
+    kind (``test_episodes`` episodes, default the experiment's count). SlackrlError when there is nothing to report."""
     runs, episodes, tests = (with_variant_in_method(f.reset_index(drop=True)) for f in (runs, episodes, tests))
     tests = with_l2_action_norm(tests, runs)
-    if not tests.empty:  # the newest test set of each (run, kind)
-        newest = tests.groupby(["run_id", "kind"])["test_set_id"].transform("max")
-        tests = tests[tests["test_set_id"] == newest].reset_index(drop=True)
+    configured = config.get("test_episodes")
+    chosen_tests = choose_protocols(tests, configured if isinstance(configured, int) else None, test_episodes,
+                                    {t: SHORT_NAMES.get(t, t) for t in set(runs["task"])})
+    tests = chosen_tests.tests
     traces = pd.DataFrame(columns=["test_set_id"]) if traces is None else traces
     traces = with_variant_in_method(traces[traces["test_set_id"].isin(set(tests["test_set_id"]))])
     if episodes.empty and tests.empty:
@@ -185,7 +192,8 @@ def assemble(name: str, description: str, config: dict[str, Any], runs: pd.DataF
     planned = set() if config.get("variants") else set(config.get("methods", []))  # variants: labels come from runs
     methods = method_order((set(runs["method"]) - {BASELINE_METHOD}) | planned)
     meta = {t: _task_meta(t, runs[runs["task"] == t]) for t in tasks}
-    data = ReportData(name, description, config, runs, episodes, tests, tasks, methods, meta, traces=traces)
+    data = ReportData(name, description, config, runs, episodes, tests, tasks, methods, meta, traces=traces,
+                      protocols=chosen_tests.protocols, left_out_tests=chosen_tests.left_out)
     data.missing = missing_notes(data)
     return data
 
@@ -249,8 +257,9 @@ def missing_notes(data: ReportData) -> list[str]:
         for method in present:
             m_runs = t_runs[t_runs["method"] == method]
             where = f"{label} / {method}"
+            imported = "origin" in m_runs and bool((m_runs["origin"] == IMPORTED).all())  # trained elsewhere
             absent = sorted(set(expected_seeds) - set(m_runs["seed"]))
-            if absent:
+            if absent and not imported:
                 notes.append(f"{where}: {_seeds(absent)} not registered")
             for status, group in m_runs.groupby("status"):
                 seeds = _seeds(group["seed"])
@@ -278,7 +287,7 @@ def missing_notes(data: ReportData) -> list[str]:
                 notes.append(f"{where}: {_seeds(lacking_seeds)} finished without {what} (run `slackrl eval`)")
             started = m_runs[m_runs["status"] != "pending"]
             no_curve = [s for r, s in zip(started["run_id"], started["seed"]) if r not in n_episodes.index]
-            if no_curve:
+            if no_curve and not imported:
                 notes.append(f"{where}: {_seeds(no_curve)} recorded no training episode")
     return notes
 
