@@ -78,7 +78,8 @@ def test_train_runs_status_eval_end_to_end(tmp_path):
     assert len(tests) == 2 * 2 * 2  # runs × kinds × episodes
     assert set(tests.kind) == {"deterministic", "perturbed"}
     assert invoke("eval", "--db", db, "-n", "2", "--perturb").output.startswith("tested 0")
-    assert runner.invoke(app, ["eval", "--db", db, "-n", "2", "--episodes", "2"]).exit_code == 2
+    bad = runner.invoke(app, ["eval", "--db", db, "-n", "0"])  # -n and --episodes are one option: its value is checked
+    assert bad.exit_code == 2 and len(bad.output.strip().splitlines()) == 1
     reported = invoke("report", "--db", db, "--experiment", "cli")
     assert reported.exit_code == 0, reported.output
     report_dir = tmp_path / "r" / "s-cli" / "report"  # named after the database, like its policies

@@ -7,13 +7,13 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import re
 import socket
 import subprocess
 import time
 from pathlib import Path
 
 import pytest
-import torch
 from typer.testing import CliRunner
 
 from slackrl import artifacts, results
@@ -26,6 +26,7 @@ from slackrl.storage import check_storage_folder, place_marker
 from slackrl.store import StoreWriter, connect, filesystem
 from slackrl.store.heartbeat import Heartbeat, beat
 from slackrl.sweep.executors import connect_backend
+from slackrl.train import tensorfile
 from slackrl.train.checkpoint import load_checkpoint
 from slackrl.train.policy import load_policy
 from slackrl.train.trainer import GroupSpec, MemberSpec, train_group
@@ -128,14 +129,14 @@ def test_checkpoints_go_to_storage_and_policies_beside_the_database(tmp_path, mo
     shared.mkdir()
     monkeypatch.chdir(tmp_path)
     seen: list[str] = []
-    real = torch.save
+    real = tensorfile.write_atomic
 
-    def spy(obj, f, *args, **kwargs):  # where every checkpoint goes (files are removed when the run finishes)
-        if isinstance(obj, dict) and "buffer" in obj:
-            seen.append(str(Path(f.name).parent))
-        return real(obj, f, *args, **kwargs)
+    def spy(path, content, *args, **kwargs):  # where every checkpoint goes (files are removed when the run finishes)
+        if re.fullmatch(r".*run-\d+-ep\d+\.pt", Path(path).name):
+            seen.append(str(Path(path).parent))
+        return real(path, content, *args, **kwargs)
 
-    monkeypatch.setattr(torch, "save", spy)
+    monkeypatch.setattr(tensorfile, "write_atomic", spy)
     result = runner.invoke(app, ["train", "--task", "Pendulum-v1", "--method", "sac", "--episodes", "2", "--db",
                                  "home/s.db", "--storage", str(shared), "--set", "checkpoint_every=1", *TINY_ARGS])
     assert result.exit_code == 0, result.output

@@ -82,7 +82,8 @@ def test_experiments_toml_lists_conditions_per_task(tmp_path):
     assert spec.resolved()["test"]["conditions"] == ["fixed", "weight"]
     without = Experiment("x", ("Pendulum-v1",), ("sac",), (0,), Budget("steps", 10)).runs()[0]
     assert "conditions" not in without.resolved()["test"]  # tasks without conditions keep their run identity
-    unlisted = Experiment("x", ("VariableImpedance-v0",), ("sac",), (0,), Budget("steps", 10)).runs()[0]
+    unlisted = Experiment("x", ("VariableImpedance-v0",), ("sac",), (0,), Budget("steps", 10))
+    unlisted = unlisted.with_task_facts(task_revision, task_conditions).runs()[0]  # as the scheduler and CLI stamp it
     assert unlisted.test_conditions == ("fixed", "vanilla", "weight", "interaction")  # the task's own, Table I's
     path.write_text(path.read_text().replace('["fixed", "weight"]', '"weight"'))
     with pytest.raises(ConfigError, match="expected a list of test condition names"):

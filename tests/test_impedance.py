@@ -301,9 +301,10 @@ def test_the_controller_reads_the_state_through_that_noise(monkeypatch):
 
 def test_an_ad_hoc_run_gets_the_task_s_own_test_conditions(tmp_path):
     from slackrl.experiments import select_experiment
+    from slackrl.train.envs import task_conditions, task_revision
 
     experiment = select_experiment(tmp_path / "none.toml", None, ["ImpedanceM"], ["slack"], [0], 10, None, [], None)
-    (spec,) = experiment.runs()
+    (spec,) = experiment.with_task_facts(task_revision, task_conditions).runs()  # as `slackrl train` stamps it
     assert spec.test_conditions == ("fixed", "vanilla", "weight", "interaction")  # Table I's, as the task declares
     assert spec.resolved()["test"]["conditions"] == list(spec.test_conditions) and spec.resolved()["task_revision"] == 2
     assert spec.baseline_config() is not None  # so `slackrl eval` registers the Fixed baseline beside it

@@ -28,7 +28,7 @@ from slackrl.storage import check_storage_folder, place_marker  # noqa: E402
 from slackrl.store import StoreWriter, connect  # noqa: E402
 from slackrl.store.prune import execute, plan_delete, plan_prune  # noqa: E402
 from slackrl.sweep.scheduler import SweepOptions, run_experiment  # noqa: E402
-from slackrl.train.checkpoint import save_checkpoint  # noqa: E402
+from slackrl.train.checkpoint import MemberCheckpoint, save_checkpoint  # noqa: E402
 
 VICTIM_BYTES = b"the victim's own content\n"
 TINY = {"hidden": [16], "batch_size": 16, "learning_starts": 50, "checkpoint_every": 1}
@@ -146,7 +146,7 @@ def test_a_full_disk_during_a_checkpoint_write_says_so_and_names_the_file(result
     monkeypatch.setattr(atomicfile.os, "fdopen", lambda fd, mode: FullDisk(real_fdopen(fd, mode)))
     path = results / "checkpoints" / "slackrl-run-1-ep4.pt"
     with pytest.raises(OSError) as exc:
-        save_checkpoint(path, {"weights": torch.zeros(10_000)})
+        save_checkpoint(path, MemberCheckpoint(1, "sweep", {"weights": torch.zeros(10_000)}, {}, 0, 0, 0.0, {}))
     assert exc.value.errno == errno.ENOSPC
     assert "No space left on device" in str(exc.value) and str(path) in str(exc.value)
     assert not list(path.parent.iterdir())  # no temporary file left
