@@ -29,7 +29,7 @@ demo: install ## train, test and report the 'demo' experiment (minutes on 2 CPU 
 	$(BIN)/slackrl eval --experiment demo --perturb
 	$(BIN)/slackrl report --experiment demo
 
-lint: install ## ruff (lint and import order) and mypy (strict on algo/, store/ and the record types)
+lint: install ## ruff (lint and import order) and mypy (strict on algo/, store/, files/ and the record types)
 	$(BIN)/ruff check slackrl tests benchmarks
 	$(BIN)/mypy
 

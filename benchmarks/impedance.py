@@ -137,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
     sys.path.insert(0, str(REPO))
     from slackrl import results
     from slackrl.experiments import get_experiment
-    from slackrl.report import conditions
+    from slackrl.report import condition_table
 
     train_args = ["--episodes", str(args.episodes)] if args.episodes else []
     train_args += ["--group-size", str(args.group_size)] if args.group_size else []
@@ -147,12 +147,12 @@ def main(argv: list[str] | None = None) -> int:
     run_cli("report", "-e", args.experiment, "--db", args.db, "--config-hash", trained)
 
     tests = results.tests(args.db, args.experiment, config_hash=trained)
-    table = conditions.table(tests, conditions.listed_conditions(results.runs(args.db, args.experiment, config_hash=trained)))
+    table = condition_table.table(tests, condition_table.listed_conditions(results.runs(args.db, args.experiment, config_hash=trained)))
     if table.empty:
         print(f"no condition tests of experiment {args.experiment!r} in {args.db}", file=sys.stderr)
         return 1
     ok, verdict = vanilla_check(table, best_constant_return(tests))
-    ours = conditions.markdown(table)
+    ours = condition_table.markdown(table)
     curve = curves(results.episodes(args.db, args.experiment, config_hash=trained))
     experiment = get_experiment(REPO / "experiments.toml", args.experiment)
     amount = args.episodes or experiment.budget.amount

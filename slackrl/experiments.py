@@ -13,6 +13,7 @@ import json
 import os
 import tomllib
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, NamedTuple, Sequence
 
@@ -500,6 +501,19 @@ def _read_toml(path: Path) -> dict[str, Any]:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: malformed TOML: {exc}") from None
+
+
+LOCAL_EXPERIMENTS = Path("experiments.toml")
+"""The experiments file a command reads by default: the one in the working folder."""
+
+
+def experiments_file(path: str | Path | None = None) -> Path:
+    """The experiments file to read: ``path``; by default ./experiments.toml, or the copy bundled with slackrl when
+    the working folder has none."""
+    chosen = Path(path) if path is not None else LOCAL_EXPERIMENTS
+    if chosen == LOCAL_EXPERIMENTS and not chosen.exists():
+        return Path(str(resources.files("slackrl") / "experiments.toml"))
+    return chosen
 
 
 def load_experiments(path: str | Path) -> dict[str, Experiment]:

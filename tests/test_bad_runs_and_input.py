@@ -16,12 +16,12 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from slackrl import artifacts
 from slackrl.cli import app
 from slackrl.config import build_config, parse_set_option
 from slackrl.errors import ConfigError, SlackrlError
 from slackrl.evaluation.driver import unusable_as_failed
 from slackrl.experiments import Budget, Experiment, parse_experiment
+from slackrl.files import artifacts
 from slackrl.records import EpisodeEnded, RunFailed, RunFinished, RunStarted, TaskFacts, TestFailed, TestSetDone
 from slackrl.store import StoreWriter, connect, open_existing, results
 from slackrl.store.db import read_only_uri

@@ -16,13 +16,14 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from slackrl import artifacts, results
+from slackrl import results
 from slackrl.cli import app
 from slackrl.config import build_config
 from slackrl.errors import ConfigError, SlackrlError
 from slackrl.experiments import Budget, Experiment
+from slackrl.files import artifacts
+from slackrl.files.shared_folder import check_storage_folder, place_marker
 from slackrl.records import CheckpointSaved, EpisodeEnded, ListSink, RunFailed, RunFinished, RunStarted
-from slackrl.storage import check_storage_folder, place_marker
 from slackrl.store import StoreWriter, connect, filesystem
 from slackrl.store.heartbeat import Heartbeat, beat
 from slackrl.sweep.executors import connect_backend

@@ -160,8 +160,8 @@ def test_the_progress_display_says_compiling_until_the_first_episode():
 
     from rich.console import Console
 
+    from slackrl.cli.progress import SweepProgress
     from slackrl.experiments import Budget, Experiment
-    from slackrl.progress import SweepProgress
     from slackrl.store.writer import RunRow
 
     spec = Experiment("e", ("Pendulum-v1",), ("slack",), (3,), Budget("steps", 400)).runs()[0]

@@ -25,7 +25,7 @@ from slackrl.evaluation.episodes import episode_seed, evaluate_policy
 from slackrl.experiments import Budget, Experiment, TaskSettings, load_experiments
 from slackrl.records import RunFinished, RunStarted
 from slackrl.report import build_report
-from slackrl.report import conditions as table1
+from slackrl.report import condition_table as table1
 from slackrl.store import StoreWriter, connect
 from slackrl.store.prune import plan_prune
 from slackrl.store.selection import Definition, Selection, choose

@@ -27,6 +27,7 @@ from slackrl.config import build_config
 from slackrl.errors import ConfigError, TaskError
 from slackrl.evaluation.driver import run_eval
 from slackrl.evaluation.episodes import evaluate_policy, perturb_discrete, policy_act, run_episode
+from slackrl.evaluation.wrappers import PerturbDiscreteAction
 from slackrl.experiments import Budget, Experiment, TaskSettings, config_hash
 from slackrl.report import build_report
 from slackrl.store import StoreWriter, connect, results
@@ -34,7 +35,6 @@ from slackrl.sweep.scheduler import SweepOptions, run_experiment, validate_exper
 from slackrl.train.envs import make_env, task_info
 from slackrl.train.policy import Policy, load_policy
 from slackrl.train.trainer import MemberSpec
-from slackrl.wrappers import PerturbDiscreteAction
 from tests.helpers import N_ACTIONS, OBS, run_updates
 from tests.resume_check import check_resume_equals_uninterrupted
 

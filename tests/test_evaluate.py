@@ -14,10 +14,10 @@ from slackrl import results
 from slackrl.errors import ConfigError
 from slackrl.evaluation.driver import run_eval
 from slackrl.evaluation.episodes import episode_seed, evaluate_policy, perturb, policy_act, run_episode
+from slackrl.evaluation.wrappers import PerturbAction, noise_map
 from slackrl.experiments import Budget, Experiment
 from slackrl.sweep.scheduler import SweepOptions, run_experiment
 from slackrl.train.policy import load_policy
-from slackrl.wrappers import PerturbAction, noise_map
 from tests.helpers import assert_drawn, gif_frames
 
 

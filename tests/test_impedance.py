@@ -324,7 +324,7 @@ def test_scripted_schedules_order_as_documented_on_a_fixed_trajectory():
 def test_table_1_marks_runs_of_an_older_task_revision():
     import pandas as pd
 
-    from slackrl.report.conditions import revision_note
+    from slackrl.report.condition_table import revision_note
 
     runs = pd.DataFrame({"task": ["VariableImpedance-v0", "VariableImpedance-v0", "Pendulum-v1"],
                          "config": [{"task_revision": 1}, {"task_revision": 2}, {}]})

@@ -96,8 +96,9 @@ def test_task_ranges_anchor_on_first_episodes_else_the_lowest_score():
 
 
 def test_the_aggregate_figure_labels_its_scale_and_the_imported_method(db, tmp_path):
-    from slackrl.report import aggregate_pairs, tables
     from slackrl.report import data as rdata
+    from slackrl.report import tables
+    from slackrl.report.figure_plan import aggregate_pairs
 
     data = rdata.load(db, "mix")
     pairs = aggregate_pairs(tables.compute(data, np.random.default_rng(0), reps=50).aggregate)

@@ -9,41 +9,30 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "slackrl"
 CONTRACTS = {"errors", "config", "conditions", "experiments", "records"}
 """What every layer shares: errors, the config dataclasses, the experiment definitions, the record types."""
-FILES = {"artifacts", "atomicfile", "storage"}
-"""Where run files live and how they are written (no torch, no SQL)."""
 MAY_IMPORT: dict[str, set[str]] = {  # unit (a subpackage or a top-level module) -> the units it may import
     "errors": set(),
     "records": set(),
     "revisions": set(),
-    "terminal": set(),
-    "signals": set(),
     "config": {"errors"},
     "conditions": {"errors"},
     "experiments": {"errors", "config", "conditions"},
-    "artifacts": {"errors"},
-    "atomicfile": {"errors", "artifacts"},
-    "storage": {"errors", "artifacts", "atomicfile", "store"},
+    "files": {"errors"},
     "algo": {"errors", "config"},
     "tasks": {"errors", "conditions", "revisions"},
-    "train": CONTRACTS - {"experiments"} | FILES | {"algo", "tasks"},
-    "store": CONTRACTS | {"artifacts", "atomicfile"},
-    "sweep": CONTRACTS | FILES | {"algo", "train", "store"},
-    "wrappers": {"errors"},
-    "evaluation": CONTRACTS | FILES | {"algo", "train", "store", "sweep", "wrappers"},
-    "report": CONTRACTS | {"store", "atomicfile", "export", "revisions"},
+    "train": CONTRACTS - {"experiments"} | {"files", "algo", "tasks"},
+    "store": CONTRACTS | {"files"},
+    "sweep": CONTRACTS | {"files", "algo", "train", "store"},
+    "evaluation": CONTRACTS | {"files", "algo", "train", "store", "sweep"},
+    "export": {"errors", "records", "files", "store"},
+    "report": CONTRACTS | {"files", "store", "export", "revisions"},
     "results": {"store"},
-    "status": {"errors", "store"},
-    "tensorboard": {"errors", "records"},
-    "export": {"errors", "store", "tensorboard", "atomicfile"},
-    "progress": {"records", "store", "sweep", "terminal"},
-    "catalogue": {"errors", "config", "train"},
     "cli": {"*"},
 }
 """The package root (``from slackrl import __version__``) may be imported by every unit."""
 ONLY_IN: dict[str, set[str]] = {  # a third-party module -> the only units that may import it
     "sqlite3": {"store"},
     "torch": {"algo", "train", "sweep", "evaluation"},
-    "gymnasium": {"tasks", "train", "wrappers", "evaluation"},
+    "gymnasium": {"tasks", "train", "evaluation"},
     "mujoco": {"tasks", "train"},
     "pybullet_envs_gymnasium": {"train"},
     "ray": {"sweep"},
@@ -128,6 +117,12 @@ def test_every_unit_of_the_package_has_a_rule():
     units = {p.stem for p in PACKAGE.glob("*.py") if p.stem != "__init__"} | {
         p.name for p in PACKAGE.iterdir() if (p / "__init__.py").is_file()}
     assert units == set(MAY_IMPORT)
+
+
+def test_the_top_level_holds_only_the_entry_points_and_the_shared_contracts():
+    """At most 10 modules beside the subpackages: everything else lives in the layer it belongs to."""
+    modules = sorted(p.stem for p in PACKAGE.glob("*.py") if p.stem != "__init__")
+    assert len(modules) <= 10, modules
 
 
 def test_the_layers_form_no_loop():

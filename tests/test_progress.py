@@ -7,9 +7,9 @@ import io
 
 from rich.console import Console
 
+from slackrl.cli.progress import SweepProgress
 from slackrl.config import build_config
 from slackrl.experiments import Budget, RunSpec
-from slackrl.progress import SweepProgress
 from slackrl.records import EpisodeEnded, RunFinished
 from slackrl.store.writer import RunRow
 

@@ -18,11 +18,11 @@ import numpy as np
 import pytest
 import torch
 
-from slackrl import artifacts
 from slackrl.config import build_config
 from slackrl.errors import SlackrlError, SlackrlWarning
 from slackrl.evaluation.driver import run_eval
 from slackrl.experiments import Budget, Experiment
+from slackrl.files import artifacts
 from slackrl.records import CheckpointSaved, EpisodeEnded, ListSink, RunFailed, RunFinished, RunStarted
 from slackrl.store import StoreWriter, connect
 from slackrl.sweep.scheduler import SweepOptions, run_experiment
@@ -169,7 +169,7 @@ def test_a_checkpoint_of_the_previous_release_resumes(tmp_path, one_torch_thread
     assert learner.temperature.state_dict()["log_alpha"][0] == saved["learner"]["temperature"]["log_alpha"]
     torch.testing.assert_close(trainer.buffer.obs[0, :402], saved["buffer"]["obs"], rtol=0, atol=0)
     assert learner.replay_rngs[0].bit_generator.state == saved["learner"]["replay_rng"]
-    assert trainer.progress[0].env_steps == 400 and trainer.progress[0].episodes == 2
+    assert trainer.counters[0].env_steps == 400 and trainer.counters[0].episodes == 2
     trainer.run()
     (started,) = sink.of_type(RunStarted)
     (episode,) = sink.of_type(EpisodeEnded)

@@ -17,14 +17,14 @@ import torch
 matplotlib.use("Agg")
 from matplotlib.figure import Figure  # noqa: E402
 
-from slackrl import artifacts  # noqa: E402
-from slackrl.atomicfile import read_small, write_atomic  # noqa: E402
 from slackrl.errors import SlackrlError  # noqa: E402
 from slackrl.experiments import Budget, Experiment  # noqa: E402
 from slackrl.export import export  # noqa: E402
+from slackrl.files import artifacts  # noqa: E402
+from slackrl.files.atomic import read_small, write_atomic  # noqa: E402
+from slackrl.files.shared_folder import check_storage_folder, place_marker  # noqa: E402
 from slackrl.records import EpisodeEnded, RunFinished, RunStarted, TaskFacts  # noqa: E402
 from slackrl.report import figures  # noqa: E402
-from slackrl.storage import check_storage_folder, place_marker  # noqa: E402
 from slackrl.store import StoreWriter, connect  # noqa: E402
 from slackrl.store.prune import execute, plan_delete, plan_prune  # noqa: E402
 from slackrl.sweep.scheduler import SweepOptions, run_experiment  # noqa: E402
@@ -121,7 +121,7 @@ def test_a_fifo_or_a_device_named_like_a_marker_does_not_hang_train(results, pla
 def test_a_full_disk_during_a_checkpoint_write_says_so_and_names_the_file(results, monkeypatch):
     """A file that accepts 4096 bytes and then reports ENOSPC, as a full disk does: torch.save alone turns that into
     a RuntimeError about stream positions."""
-    from slackrl import atomicfile
+    from slackrl.files import atomic as atomicfile
 
     class FullDisk:
         def __init__(self, fh):

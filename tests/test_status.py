@@ -9,7 +9,7 @@ import sqlite3
 from typer.testing import CliRunner
 
 from slackrl.cli import app
-from slackrl.status import run_progress
+from slackrl.cli.status import run_progress
 from tests.helpers import TINY
 
 

@@ -12,7 +12,7 @@ from slackrl import results
 from slackrl.cli import app
 from slackrl.errors import ConfigError
 from slackrl.evaluation.episodes import episode_seed, evaluate_act
-from slackrl.wrappers import PerturbAction
+from slackrl.evaluation.wrappers import PerturbAction
 
 runner = CliRunner()
 

@@ -3,10 +3,10 @@ perturbed ones, and the named test conditions a task declares (its environment m
 arguments).
 
 Tests are seeded from the run's seed and the episode index, so they reproduce exactly. A perturbed test wraps
-the environment in :class:`slackrl.wrappers.PerturbAction`: with probability p per step the policy's action is
+the environment in :class:`slackrl.evaluation.wrappers.PerturbAction`: with probability p per step the policy's action is
 replaced by Gaussian noise squashed into [−amplitude, amplitude], a = amplitude · f(n), n ~ N(0, I), with f the
 run's own squash (tanh, or the squareplus-based map the paper describes before "transformed within [−0.2, 0.2]")
-unless the test asks for the other. For discrete actions :class:`slackrl.wrappers.PerturbDiscreteAction` replaces
+unless the test asks for the other. For discrete actions :class:`slackrl.evaluation.wrappers.PerturbDiscreteAction` replaces
 it by a uniformly random action instead (no noise, so no squash). The policy is any map from an observation to an
 action in (−1, 1)^|A| (slackrl's own, or an imported SB3 actor), or to an action index as a one-element array;
 slackrl's own also scores every executed action under the learned policy, ln π(a|s) (Table I's log-likelihood), and
@@ -28,10 +28,10 @@ import torch
 
 from slackrl.algo.discrete import expected_log_pi
 from slackrl.errors import ConfigError, SlackrlError
+from slackrl.evaluation.wrappers import PerturbAction, PerturbDiscreteAction, perturb, perturb_discrete  # noqa: F401 - the rules, re-exported
 from slackrl.records import Sink, TestFailed, TestSetDone
 from slackrl.train.envs import action_norm, env_action, make_env, task_info, task_metrics, task_trace_signals
 from slackrl.train.policy import Policy, load_policy, load_policy_bytes
-from slackrl.wrappers import PerturbAction, PerturbDiscreteAction, perturb, perturb_discrete  # noqa: F401 - the rules, re-exported
 
 KIND_STREAM = {"deterministic": 0, "perturbed": 1}
 CONDITION_STREAM = 2

@@ -8,7 +8,6 @@ self-contained ``report.html`` for one experiment, from whatever the database ho
 from __future__ import annotations
 
 import json
-import re
 from dataclasses import dataclass, field
 from html import escape
 from pathlib import Path
@@ -16,12 +15,13 @@ from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
-from slackrl.atomicfile import own_folder, write_atomic
 from slackrl.errors import ConfigError, SlackrlError
-from slackrl.report import conditions, figures, html, protocols, stats, tables
-from slackrl.report import data as rdata
-from slackrl.report.data import ReportData, load
+from slackrl.files.artifacts import experiment_folder
+from slackrl.files.atomic import own_folder, write_atomic
+from slackrl.report import condition_table, figure_plan, figures, html, protocols, tables
+from slackrl.report.data import ReportData, labels_of, load
 from slackrl.report.stats import DEFAULT_REPS
+from slackrl.report.style import method_label
 from slackrl.store.selection import Definition, Selection
 from slackrl.store.source import Database, is_connection
 
@@ -71,69 +71,8 @@ def default_x(config: dict) -> str:
 
 
 def default_out_dir(db: Database, experiment: str) -> Path:
-    """``<folder of the database>/<database name>-<experiment>/report`` (results/slackrl-demo/report for the
-    default database): results/a.db and results/b.db never write into one folder, as with policy files."""
-    safe = re.sub(r"[^\w.+-]", "_", experiment) or "experiment"
-    if is_connection(db) or str(db) == ":memory:":
-        return Path("results") / safe / "report"
-    return Path(db).parent / f"{Path(db).stem}-{safe}" / "report"
-
-
-SHARED_SCALE = "(R − min)/(max − min) per task, one scale for Figs. 4 and 6"
-"""How Figs. 4 and 6 normalise returns, written on their axes."""
-
-FIGURE_CAPTIONS = {
-    "fig2_returns": ("Fig. 2: learning curves of the return",
-                     "Training return of the sampled actions per episode: median over seeds (line) and interquartile "
-                     "range (band); simulators as rows."),
-    "fig3_log_pi": ("Fig. 3: learning curves of ln π",
-                    "Episodic mean ln π of the sampled actions (the negative policy entropy; for discrete actions the "
-                    "exact Σ_a π ln π of each state). Dashed: ln π = −H*, where SAC's temperature tuning pins it (= |A| "
-                    "for the default H* = −|A|); lower ln π is higher entropy."),
-    "fig1_delta_loss": ("Fig. 1: loss function for the slack variable Δ",
-                        "The learner's own Δ loss (eq. 12) against the constraint error e = ln π + H* + Δ at a fixed "
-                        "ln π and α, for Δ ∈ [0, Δ̄]; dashed: e = ±ε. With the error switch (the text's reading) the "
-                        "loss falls toward e = −ε from both sides, the equilibrium the paper describes; the literal "
-                        "switch on Δ > ε has its minima at Δ = 0 and at e = 0 instead."),
-    "fig4_test_returns": ("Fig. 4: test returns with deterministic actions",
-                          "Each point is one seed's median return over its deterministic test episodes, normalised per "
-                          "task by that task's min and max over all methods, seeds and both kinds of test "
-                          "(deterministic and perturbed): the scale of Fig. 6."),
-    "fig5_action_norm": ("Fig. 5: norm of the actions in the deterministic tests",
-                         "Each point is one seed's median over its test episodes of the mean normalised action norm "
-                         "‖a‖₂/√|A| (actions in (−1, 1)^|A|)."),
-    "fig5_entropy": ("Fig. 5 for discrete actions: entropy of the policy in the deterministic tests",
-                     "In place of the action norm (a one-hot action's norm is always 1/√|A|): each point is one seed's "
-                     "median over its test episodes of the mean entropy H(π(·|s)) of the action distribution at the "
-                     "visited states (between 0, deterministic, and ln |A|, uniform)."),
-    "fig6_perturbed_returns": ("Fig. 6: test returns on the perturbed tasks",
-                               "As Fig. 4 for tests in which, at each step with probability p, the action is replaced "
-                               "by squashed Gaussian noise (a uniformly random action, for discrete actions), on Fig. 4's "
-                               "per-task scale: a method that falls from its Fig. 4 level loses return to the "
-                               "perturbation (the drop table has the numbers)."),
-    "extra_alpha": ("Extra: temperature α over training", "Median and interquartile range over seeds, log scale."),
-    "extra_delta": ("Extra: mean slack Δ over training",
-                    "Episodic mean of Δ(s) for slack runs (SAC has none). Dashed: the upper bound Δ̄ = |A| ln 2 − H* "
-                    "(ln |A| − H* for discrete actions)."),
-    "extra_nu_optimizer": ("Extra: AdaTerm's degrees of freedom ν over training",
-                           "The median over a run's parameter tensors (actor, critics, temperature) of AdaTerm's ν at "
-                           "each episode's end: median and interquartile range over seeds. ν starts at k + ε ≈ 1; it "
-                           "grows while gradients look like the past ones and falls at outliers (more robust)."),
-    "extra_nu_target": ("Extra: the target rule's degrees of freedom ν over training",
-                        "The median over a run's critic tensors of AT-/CAT-soft's ν at each episode's end: median and "
-                        "interquartile range over seeds. Large ν: the target update approaches Polyak averaging."),
-    "fig_test_episode": ("Table I's test conditions: one test episode per method",
-                         "Tracking error (dashed: the 0.05 m threshold of eq. 14) and impedance (k_p, k_d per axis: solid "
-                         "x, dashed y, dotted z) over one test episode of each method, the same trajectory for each "
-                         "(episode 0 of the lowest seed)."),
-    "extra_aggregate": ("Extra: aggregate performance over tasks",
-                        "One row per method compared with the baseline, over the tasks both have scores for: the IQM "
-                        "of each on every metric with 95% stratified-bootstrap CIs, and the probability of "
-                        "improvement over the baseline (dashed: 0.5, no difference). Scale, per task: 0 = untrained "
-                        "(median return of the runs' first training episode), 1 = best run (highest test score or "
-                        "final training return); the perturbation drop in units of that range. Not the scale of "
-                        "Figs. 4 and 6."),
-}
+    """``<folder of the database>/<database name>-<experiment>/report`` (:func:`slackrl.files.artifacts.experiment_folder`)."""
+    return experiment_folder(None if is_connection(db) else db, experiment) / "report"
 
 
 def build_report(db: Database, experiment: str | None = None,
@@ -174,95 +113,34 @@ def build_report(db: Database, experiment: str | None = None,
     result = ReportResult(data.experiment, out, out / "report.html", missing=list(data.missing),
                           config_hash=data.config_hash, superseded=data.superseded,
                           tests=protocols.summary(data.protocols, labels_of(data)), left_out_tests=data.left_out_tests)
-    rng = np.random.default_rng(seed)
-    statistics = tables.compute(data, rng, reps=reps)
+    statistics = tables.compute(data, np.random.default_rng(seed), reps=reps)
     result.missing.extend(statistics.notes)
+    drawn = figure_plan.inputs(data, statistics, x, smooth, kind, delta_loss_curves)
 
     entries: list[html.FigureEntry] = []
+    for key, draw in figure_plan.FIGURES.items():
+        outcome = draw(drawn)
+        if isinstance(outcome, str):
+            result.missing.append(outcome)
+        elif outcome is not None:
+            written = figures.save(outcome.figure, out / key, formats)
+            result.paths.extend(written)
+            png = next((p.read_bytes() for p in written if p.suffix == ".png"), None) or figures.png_bytes(outcome.figure)
+            title, caption = figure_plan.FIGURE_CAPTIONS[key]
+            entries.append(html.FigureEntry(key, title, caption + outcome.caption_extra, png))
 
-    def emit(key: str, fig, caption_extra: str = "") -> None:
-        written = figures.save(fig, out / key, formats)
-        result.paths.extend(written)
-        png = next((p.read_bytes() for p in written if p.suffix == ".png"), None) or figures.png_bytes(fig)
-        title, caption = FIGURE_CAPTIONS[key]
-        entries.append(html.FigureEntry(key, title, caption + caption_extra, png))
-
-    if delta_loss_curves:  # the figures in the paper's order: 1, 2, 3, 4, 5, 6, then the extras
-        emit("fig1_delta_loss", figures.delta_loss_figure(delta_loss_curves))
-    smooth_note = f" Curves smoothed by a trailing mean over {smooth} episodes." if smooth > 1 else ""
-    have_curves = not data.episodes.empty
-    if have_curves:
-        emit("fig2_returns", figures.returns_figure(data, x, smooth), smooth_note)
-        emit("fig3_log_pi", figures.log_pi_figure(data, x, smooth), smooth_note)
-    else:
-        result.missing.append("Figs. 2 and 3 not drawn: no training episodes recorded yet")
-
-    det = rdata.by_task(rdata.run_test_scores(data.tests, "deterministic"), data.tasks, data.methods)
-    perturbed_frame = rdata.run_test_scores(data.tests, "perturbed")
-    pert = rdata.by_task(perturbed_frame, data.tasks, data.methods)
-    bounds = {t: b for t in data.tasks if (b := stats.min_max_bounds(det.get(t, {}), pert.get(t, {}))) is not None}
-    if det:
-        emit("fig4_test_returns", figures.score_figure(data, det, f"Deterministic test return, {SHARED_SCALE}", normalise=True, kind=kind,
-                                                       bounds=bounds), protocol_note(data, "deterministic"))
-        box_tasks, discrete_tasks = rdata.tasks_of_kind(data, False), rdata.tasks_of_kind(data, True)
-        if box_tasks:
-            norms = rdata.by_task(rdata.run_test_scores(data.tests, "deterministic", "action_norm"), box_tasks,
-                                  data.methods)
-            emit("fig5_action_norm",
-                 figures.score_figure(data, norms, "Action norm ‖a‖₂/√|A|", kind=kind, tasks=box_tasks))
-        if discrete_tasks:
-            entropies = rdata.by_task(rdata.run_test_scores(data.tests, "deterministic", "entropy"), discrete_tasks,
-                                      data.methods)
-            emit("fig5_entropy", figures.score_figure(data, entropies, "Entropy of π(·|s)", kind=kind,
-                                                      tasks=discrete_tasks))
-    else:
-        result.missing.append("Figs. 4 and 5 not drawn: no deterministic tests yet (run `slackrl eval`)")
-
-    if pert:
-        ps = {t: sorted(set(perturbed_frame.loc[perturbed_frame["task"] == t, "p"])) for t in pert}
-
-        def p_title(meta: rdata.TaskMeta) -> str:
-            values = ps.get(meta.task)
-            return (f"{meta.label}: perturbation probability {', '.join(f'{v:g}' for v in values)}" if values
-                    else meta.label)
-
-        emit("fig6_perturbed_returns",
-             figures.score_figure(data, pert, f"Perturbed test return, {SHARED_SCALE}", normalise=True, kind=kind, title=p_title,
-                                  bounds=bounds), protocol_note(data, "perturbed"))
-    else:
-        result.missing.append("Fig. 6 not drawn: no perturbed tests yet (run `slackrl eval --perturb`)")
-
-    if have_curves:
-        if data.episodes["alpha"].notna().any():
-            emit("extra_alpha", figures.alpha_figure(data, x, smooth), smooth_note)
-        if data.episodes["delta"].notna().any():
-            emit("extra_delta", figures.delta_figure(data, x, smooth), smooth_note)
-        else:
-            result.missing.append("Δ figure not drawn: no slack run recorded Δ")
-        for column in ("nu_optimizer", "nu_target"):
-            if column in data.episodes and data.episodes[column].notna().any():
-                emit(f"extra_{column}", figures.dof_figure(data, column, x, smooth), smooth_note)
-
-    pairs = aggregate_pairs(statistics.aggregate)
-    if pairs:
-        emit("extra_aggregate", figures.aggregate_figure(pairs, [tables.metric(k).name for k in ("perturbation_drop",)]))
-
-    table1 = conditions.table(data.tests, conditions.listed_conditions(data.runs))
+    table1 = drawn.table1
     if not table1.empty:
-        shown = conditions.traced_episodes(data.traces, table1)
-        if shown:
-            emit("fig_test_episode", figures.trace_figure(shown, str(table1["test"].iloc[0])))
-        result.paths.extend(conditions.write(out, table1, data.experiment, conditions.revision_note(data.runs)))
-
+        result.paths.extend(condition_table.write(out, table1, data.experiment, condition_table.revision_note(data.runs)))
     result.paths.extend(write_statistics(out, statistics, data))
     if statistics.baseline is None:
         result.missing.append("only one method in this experiment: no method comparisons")
 
     sections = statistics_sections(statistics, data)
     if not table1.empty:
-        sections.insert(0, ("Table I: test conditions", f"<p>{escape(conditions.NOTE)}"
-                                                        f" {escape(conditions.revision_note(data.runs))}</p>"
-                                                        + conditions.html_table(table1)))
+        sections.insert(0, ("Table I: test conditions", f"<p>{escape(condition_table.NOTE)}"
+                                                        f" {escape(condition_table.revision_note(data.runs))}</p>"
+                                                        + condition_table.html_table(table1)))
     page = html.render(data.experiment, data.description, entries, sections, tables.run_counts(data),
                        result.missing, data.config, run_configs(data), runs_note(data))
     write_atomic(result.html, page.encode("utf-8"), folder_named=True)
@@ -270,28 +148,11 @@ def build_report(db: Database, experiment: str | None = None,
     return result
 
 
-def aggregate_pairs(agg) -> list[figures.PairAggregate]:
-    """The aggregate table as one ``PairAggregate`` per pair of methods, in the table's order."""
-    out = []
-    for pair, rows in agg.groupby("pair", sort=False):
-        iqm: dict[str, dict[str, stats.Interval]] = {}
-        poi: dict[str, stats.Interval] = {}
-        for r in rows.itertuples():
-            interval = stats.Interval(r.point, r.low, r.high)
-            if r.statistic == "P(X > Y)":
-                poi[tables.metric(r.metric).name] = interval
-            else:
-                iqm.setdefault(tables.metric(r.metric).name, {})[r.method] = interval
-        first = rows.iloc[0]
-        out.append(figures.PairAggregate(tuple(str(pair).split(" vs ")), str(first.tasks), int(first.n_tasks), iqm, poi))
-    return out
-
-
 def write_statistics(out: Path, statistics: tables.Statistics, data: ReportData) -> list[Path]:
     """stats_per_task.csv, stats_comparisons.csv, stats_aggregate.csv and statistics.md."""
     paths = []
     for name, frame in (("stats_per_task", statistics.per_task), ("stats_comparisons", statistics.comparisons),
-                        ("stats_aggregate", statistics.aggregate)):
+                        ("stats_aggregate", statistics.aggregate_table())):
         path = out / f"{name}.csv"
         write_atomic(path, frame.to_csv(index=False).encode("utf-8"), folder_named=True)
         paths.append(path)
@@ -314,9 +175,9 @@ def statistic_frames(statistics: tables.Statistics, data: ReportData) -> list[tu
         comp = statistics.comparisons[statistics.comparisons["metric"] == metric.key].drop(columns="metric")
         if not comp.empty:
             out.append((f"Method vs baseline: {metric.title}", tables.display(comp, data.meta)))
-    if not statistics.aggregate.empty:
+    if statistics.aggregate:
         out.append(("Aggregate over tasks (per pair of methods, on their shared tasks; 0 = untrained, 1 = best run)",
-                    tables.display(statistics.aggregate, data.meta)))
+                    tables.display(statistics.aggregate_table(method_label), data.meta, label_methods=False)))
     return out
 
 
@@ -327,17 +188,6 @@ def statistics_sections(statistics: tables.Statistics, data: ReportData) -> list
     if len(sections) == 1:
         sections.append(("No statistics", "<p>No run has a test or a finished training curve yet.</p>"))
     return sections
-
-
-def protocol_note(data: ReportData, kind: str) -> str:
-    """' Test protocol: 10 episodes.' for a figure's caption (the protocol of its kind of test)."""
-    text = protocols.summary([p for p in data.protocols if p.kind == kind], labels_of(data))
-    return f" Test protocol: {text.split(': ', 1)[1]}." if text else ""
-
-
-def labels_of(data: ReportData) -> dict[str, str]:
-    """Task id → the label figures and tables use."""
-    return {t: m.label for t, m in data.meta.items()}
 
 
 def runs_note(data: ReportData) -> str:

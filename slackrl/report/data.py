@@ -224,6 +224,11 @@ def _task_meta(task: str, task_runs: pd.DataFrame) -> TaskMeta:
                     discrete)
 
 
+def labels_of(data: ReportData) -> dict[str, str]:
+    """Task id → the label figures and tables use."""
+    return {t: m.label for t, m in data.meta.items()}
+
+
 def tasks_of_kind(data: ReportData, discrete: bool) -> list[str]:
     """The experiment's tasks with discrete actions (``discrete``) or with Box actions."""
     return [t for t in data.tasks if data.meta[t].discrete == discrete]

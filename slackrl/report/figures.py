@@ -26,7 +26,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 from matplotlib.ticker import FuncFormatter, MaxNLocator
 
-from slackrl.atomicfile import write_atomic
+from slackrl.files.atomic import write_atomic
 from slackrl.report import data as rdata
 from slackrl.report import style
 from slackrl.report.stats import Interval, min_max_normalize

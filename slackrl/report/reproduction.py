@@ -22,9 +22,9 @@ import numpy as np
 import pandas as pd
 
 from slackrl import __version__
-from slackrl.atomicfile import write_atomic
-from slackrl.experiments import Experiment, load_experiments
+from slackrl.experiments import Experiment, experiments_file, load_experiments
 from slackrl.export import export_tables, read_tables
+from slackrl.files.atomic import write_atomic
 from slackrl.report import build_report, statistic_frames, stats, tables
 from slackrl.report import data as rdata
 from slackrl.report.claims import SCALE, Claim, Verdict, measure_claims
@@ -335,7 +335,7 @@ def write_reproduction(db: Database, experiment: str = "paper-tiny", out: str | 
             target = docs / f"reproduction-{name}.png"
             write_atomic(target, source.read_bytes(), folder_named=True)
             figures.append(target)
-    config_path = Path(config) if config is not None else _default_config()
+    config_path = experiments_file(config)
     known = load_experiments(config_path)
     chosen = {name: known[name] for name in studies if name in known}
     ship_data(db, data, data_dir)
@@ -375,10 +375,3 @@ def write_kept_block(page: str | Path, body: str) -> Path:
     return path
 
 
-def _default_config() -> Path:
-    local = Path("experiments.toml")
-    if local.is_file():
-        return local
-    from importlib import resources
-
-    return Path(str(resources.files("slackrl") / "experiments.toml"))

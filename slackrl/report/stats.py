@@ -25,10 +25,12 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass
-from typing import Mapping, Sequence
+from typing import Hashable, Mapping, Sequence, TypeVar
 
 import numpy as np
 import scipy.stats
+
+K = TypeVar("K", bound=Hashable)
 
 DEFAULT_REPS = 10_000
 DEFAULT_LEVEL = 0.95
@@ -231,13 +233,13 @@ def probability_of_improvement_interval(x: np.ndarray, y: np.ndarray, rng: np.ra
     return _percentile_interval(point, np.mean(per_task, axis=0), level)
 
 
-def aggregate_intervals(scores: Mapping[str, np.ndarray], pairs: Mapping[str, tuple[str, str]],
+def aggregate_intervals(scores: Mapping[str, np.ndarray], pairs: Mapping[K, tuple[str, str]],
                         rng: np.random.Generator, reps: int = DEFAULT_REPS,
-                        level: float = DEFAULT_LEVEL) -> tuple[dict[str, Interval], dict[str, Interval]]:
+                        level: float = DEFAULT_LEVEL) -> tuple[dict[str, Interval], dict[K, Interval]]:
     """Aggregate IQM per method and P(X > Y) per named pair, each with a stratified-bootstrap CI.
 
     ``scores`` maps a method to its ``(runs, tasks)`` matrix of (normalised) scores, all with the same task
-    columns (NaN-padded where tasks have fewer runs); ``pairs`` maps a label to (x method, y method).
+    columns (NaN-padded where tasks have fewer runs); ``pairs`` maps a key (a label, a tuple) to (x method, y method).
     """
     iqms = {m: iqm_interval(s, rng, reps, level) for m, s in scores.items()}
     pois = {k: probability_of_improvement_interval(scores[a], scores[b], rng, reps, level) for k, (a, b) in pairs.items()}

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Literal, Sequence
 
 import numpy as np
 import pandas as pd
@@ -63,16 +63,55 @@ RETURN_METRICS = ("test_return", "perturbed_return", "final_train_return")
 """The aggregate metrics that are returns (onto the scale); the perturbation drop is a difference of them."""
 
 
+Statistic = Literal["iqm", "prob_improvement"]
+"""What an aggregate estimate is: a method's interquartile mean, or the probability that it beats the baseline."""
+STATISTIC_NAMES: dict[str, str] = {"iqm": "IQM (normalised)", "prob_improvement": "P(X > Y)"}
+"""How the tables write each :data:`Statistic`."""
+
+
+@dataclass(frozen=True)
+class AggregateEstimate:
+    """One aggregate statistic of one pair of methods on one metric, over the tasks both have scores for."""
+
+    metric: str
+    """A :class:`Metric` key."""
+    statistic: Statistic
+    pair: tuple[str, ...]
+    """(method, baseline), or one method when there is nothing to compare."""
+    method: str
+    """Whose IQM it is; for P(X > Y), the method compared with the baseline (``pair[0]``)."""
+    interval: stats.Interval
+    n_tasks: int
+    n_runs: int
+    tasks: tuple[str, ...]
+    """The labels of those tasks."""
+
+
 @dataclass
 class Statistics:
     """All statistics tables of one report."""
 
     per_task: pd.DataFrame
     comparisons: pd.DataFrame
-    aggregate: pd.DataFrame
+    aggregate: list[AggregateEstimate]
     baseline: str | None
     notes: list[str]
     """What the aggregates leave out, and why."""
+
+    def aggregate_table(self, label: Callable[[str], str] = str) -> pd.DataFrame:
+        """The aggregate estimates as the rows of stats_aggregate.csv (:data:`AGGREGATE_COLUMNS`), each method
+        written as ``label`` writes it."""
+        return aggregate_table(self.aggregate, label)
+
+
+def aggregate_table(estimates: Sequence[AggregateEstimate], label: Callable[[str], str] = str) -> pd.DataFrame:
+    """One row per estimate: its statistic's name, the method ('slack > sac' for P(X > Y)), the pair ('slack vs
+    sac'), the interval, the counts and the tasks (comma-separated); methods as ``label`` writes them."""
+    rows = [{"metric": e.metric, "statistic": STATISTIC_NAMES[e.statistic],
+             "method": " > ".join(map(label, e.pair)) if e.statistic == "prob_improvement" else label(e.method),
+             "pair": " vs ".join(map(label, e.pair)), "point": e.interval.point, "low": e.interval.low, "high": e.interval.high,
+             "n_tasks": e.n_tasks, "n_runs": e.n_runs, "tasks": ", ".join(e.tasks)} for e in estimates]
+    return pd.DataFrame(rows, columns=AGGREGATE_COLUMNS)
 
 
 def baseline_of(methods: list[str]) -> str | None:
@@ -85,7 +124,10 @@ def baseline_of(methods: list[str]) -> str | None:
 def compute(data: rdata.ReportData, rng: np.random.Generator, reps: int = stats.DEFAULT_REPS,
             level: float = stats.DEFAULT_LEVEL) -> Statistics:
     """Per-task summaries, per-task method comparisons and aggregate (normalised) statistics."""
-    per_task, comparisons, aggregate, notes = [], [], [], []
+    per_task: list[dict] = []
+    comparisons: list[dict] = []
+    aggregate: list[AggregateEstimate] = []
+    notes: list[str] = []
     baseline = baseline_of(data.methods)
     scores_of = {m.key: rdata.by_task(m.scores(data), data.tasks, data.methods) for m in METRICS}
     for metric in METRICS:
@@ -105,8 +147,8 @@ def compute(data: rdata.ReportData, rng: np.random.Generator, reps: int = stats.
             rows, pair_notes = aggregate_rows(metric, scores_of[metric.key], ranges, data, baseline, rng, reps, level)
             aggregate += rows
             notes += pair_notes
-    return Statistics(pd.DataFrame(per_task, columns=PER_TASK_COLUMNS), with_holm(comparisons),
-                      pd.DataFrame(aggregate, columns=AGGREGATE_COLUMNS), baseline, notes)
+    return Statistics(pd.DataFrame(per_task, columns=PER_TASK_COLUMNS), with_holm(comparisons), aggregate,
+                      baseline, notes)
 
 
 def pairs_of(methods: list[str], baseline: str | None) -> list[tuple[str, str | None]]:
@@ -118,38 +160,34 @@ def pairs_of(methods: list[str], baseline: str | None) -> list[tuple[str, str | 
 
 def aggregate_rows(metric: Metric, scores: dict[str, dict[str, np.ndarray]], ranges: dict[str, scale.TaskRange],
                    data: rdata.ReportData, baseline: str | None, rng: np.random.Generator, reps: int,
-                   level: float) -> tuple[list[dict], list[str]]:
+                   level: float) -> tuple[list[AggregateEstimate], list[str]]:
     """IQM of each method of a pair and P(method > baseline), on the tasks both have scores for (scaled by
     ``ranges``: see :mod:`slackrl.report.scale`); a note per pair that leaves tasks out."""
     difference = metric.key not in RETURN_METRICS
     scaled = {t: {m: ranges[t].scale(v, difference) for m, v in per.items()} for t, per in scores.items() if t in ranges}
-    rows, notes = [], []
+    rows: list[AggregateEstimate] = []
+    notes: list[str] = []
     for x, y in pairs_of(data.methods, baseline):
-        members = [m for m in (x, y) if m is not None]
+        pair = tuple(m for m in (x, y) if m is not None)
         if not any(np.isfinite(per.get(x, np.empty(0))).any() for per in scaled.values()):
             continue  # e.g. an imported baseline has no training return: nothing to say
-        tasks = [t for t, per in scaled.items() if all(np.isfinite(per.get(m, np.empty(0))).any() for m in members)]
-        pair = " vs ".join(members)
+        tasks = [t for t, per in scaled.items() if all(np.isfinite(per.get(m, np.empty(0))).any() for m in pair)]
         lacking = [data.meta[t].label for t in scaled if t not in tasks]
         if lacking:
-            notes.append(f"aggregate {metric.name}, {' vs '.join(map(method_label, members))}: over {len(tasks)} of"
+            notes.append(f"aggregate {metric.name}, {' vs '.join(map(method_label, pair))}: over {len(tasks)} of"
                          f" {len(scaled)} tasks ({', '.join(lacking)}: not both tested)")
         if not tasks:
             continue
-        matrices = {m: _matrix([scaled[t][m] for t in tasks]) for m in members}
-        named = {f"{x} > {y}": (x, y)} if y is not None else {}
-        iqms, pois = stats.aggregate_intervals(matrices, named, rng, reps, level)
-        labels = ", ".join(data.meta[t].label for t in tasks)
+        matrices = {m: _matrix([scaled[t][m] for t in tasks]) for m in pair}
+        compared = {(x, y): (x, y)} if y is not None else {}
+        iqms, pois = stats.aggregate_intervals(matrices, compared, rng, reps, level)
+        labels = tuple(data.meta[t].label for t in tasks)
         for method, iv in iqms.items():
-            cols = stats.columns(matrices[method])
-            rows.append({"metric": metric.key, "statistic": "IQM (normalised)", "method": method, "pair": pair,
-                         "point": iv.point, "low": iv.low, "high": iv.high, "n_tasks": len(tasks),
-                         "n_runs": sum(c.size for c in cols), "tasks": labels})
-        for name, iv in pois.items():
-            n_runs = sum(a.size + b.size for a, b in zip(stats.columns(matrices[x]), stats.columns(matrices[y])))
-            rows.append({"metric": metric.key, "statistic": "P(X > Y)", "method": name, "pair": pair,
-                         "point": iv.point, "low": iv.low, "high": iv.high, "n_tasks": len(tasks), "n_runs": n_runs,
-                         "tasks": labels})
+            rows.append(AggregateEstimate(metric.key, "iqm", pair, method, iv, len(tasks),
+                                          sum(c.size for c in stats.columns(matrices[method])), labels))
+        for (a, b), iv in pois.items():
+            n_runs = sum(u.size + v.size for u, v in zip(stats.columns(matrices[a]), stats.columns(matrices[b])))
+            rows.append(AggregateEstimate(metric.key, "prob_improvement", pair, a, iv, len(tasks), n_runs, labels))
     return rows, notes
 
 
@@ -226,8 +264,10 @@ DISPLAY_NAMES = {
 TEXT_COLUMNS = ("config", "task", "method", "baseline", "metric", "statistic")
 
 
-def display(frame: pd.DataFrame, meta: dict[str, rdata.TaskMeta] | None = None) -> pd.DataFrame:
-    """A copy for people: task short names, method labels, 'mean ± sd' and 'IQM [95% CI]' columns, readable headers."""
+def display(frame: pd.DataFrame, meta: dict[str, rdata.TaskMeta] | None = None,
+            label_methods: bool = True) -> pd.DataFrame:
+    """A copy for people: task short names, method labels (unless the frame already has them), 'mean ± sd' and
+    'IQM [95% CI]' columns, readable headers."""
     out = frame.copy()
     if "task" in out and meta:
         out["task"] = [meta[t].label if t in meta else t for t in out["task"]]
@@ -240,18 +280,10 @@ def display(frame: pd.DataFrame, meta: dict[str, rdata.TaskMeta] | None = None) 
         out.insert(list(out.columns).index("point"), "estimate [95% CI]",
                    [stats.Interval(p, lo, hi).format() for p, lo, hi in zip(out["point"], out["low"], out["high"])])
         out = out.drop(columns=["point", "low", "high"])
-    for col in ("method", "baseline", "pair"):
+    for col in ("method", "baseline") if label_methods else ():
         if col in out:
-            out[col] = [_method_labels(str(m)) for m in out[col]]
+            out[col] = [method_label(str(m)) for m in out[col]]
     return out.rename(columns=DISPLAY_NAMES)
-
-
-def _method_labels(text: str) -> str:
-    """'slack > sac' → 'Slack (proposal) > SAC' (and 'x vs y' alike)."""
-    for sep in (" > ", " vs "):
-        if sep in text:
-            return sep.join(map(method_label, text.split(sep)))
-    return method_label(text)
 
 
 def markdown(frame: pd.DataFrame) -> str:

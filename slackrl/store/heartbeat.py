@@ -7,12 +7,12 @@ heartbeat is stale (:data:`STALE_HEARTBEAT`); a slow episode must not look like 
 from __future__ import annotations
 
 import datetime as dt
-import os
 import socket
 import sqlite3
 import threading
 from pathlib import Path
 
+from slackrl.files.processes import pid_alive
 from slackrl.store.db import atomic, connect, now
 
 HEARTBEAT_EVERY = 60.0
@@ -35,17 +35,6 @@ def owner_alive(owner: str | None, heartbeat_at: str | None) -> bool:
         return dt.datetime.now(dt.timezone.utc) - dt.datetime.fromisoformat(heartbeat_at) < STALE_HEARTBEAT
     except (TypeError, ValueError):  # not a time
         return False
-
-
-def pid_alive(pid: int) -> bool:
-    """Whether a process with this id exists on this host."""
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def beat(conn: sqlite3.Connection, owner: str) -> int:

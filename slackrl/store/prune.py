@@ -3,7 +3,7 @@
 ``plan_prune`` and ``plan_delete`` only read; ``execute`` makes a plan and deletes exactly its rows in one
 transaction, and its files after COMMIT (a crash in between leaves files no row names, which the next prune
 lists as orphans).
-Running runs are never touched, nor files of theirs; only files :func:`slackrl.artifacts.owned_by_run` says are a
+Running runs are never touched, nor files of theirs; only files :func:`slackrl.files.artifacts.owned_by_run` says are a
 run's own are deleted (an imported run's model file is the user's and stays).
 """
 
@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable, Mapping
 
-from slackrl.artifacts import CHECKPOINTS, POLICIES, owned_by_run
 from slackrl.errors import ConfigError
+from slackrl.files.artifacts import CHECKPOINTS, POLICIES, owned_by_run
 from slackrl.store import results
 from slackrl.store.db import atomic
 from slackrl.store.selection import IMPORTED, Definition, Selection, choose

@@ -19,10 +19,10 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
 from slackrl import __version__
-from slackrl.artifacts import owned_by_run, policy_path, run_checkpoints
-from slackrl.atomicfile import write_atomic
 from slackrl.errors import SlackrlError, SlackrlWarning
 from slackrl.experiments import Experiment, RunSpec, config_hash
+from slackrl.files.artifacts import owned_by_run, policy_path, run_checkpoints
+from slackrl.files.atomic import write_atomic
 from slackrl.records import (
     RECORD_TYPES,
     CheckpointSaved,
@@ -115,7 +115,7 @@ class StoreWriter:
     A ``finished`` record carries its policy's bytes; the writer puts them in ``results_dir``'s policies/ folder
     (default: the database's folder), on the driver's disk, wherever the run trained. Checkpoints live in
     ``storage``'s checkpoints/ folder (default: ``results_dir``). Files are deleted only when
-    :func:`slackrl.artifacts.owned_by_run` says they are the run's own, in those folders; any other path a row
+    :func:`slackrl.files.artifacts.owned_by_run` says they are the run's own, in those folders; any other path a row
     names is left alone with a :class:`~slackrl.errors.SlackrlWarning`."""
 
     def __init__(self, conn: sqlite3.Connection, keep_checkpoints: bool = False, file_prefix: str = "",

@@ -19,8 +19,8 @@ from slackrl.conditions import check_conditions
 from slackrl.config import BOX_ONLY_FIELDS, BOX_ONLY_TEST_SETTINGS, DISCRETE_ONLY_FIELDS
 from slackrl.errors import ConfigError
 from slackrl.experiments import Experiment
+from slackrl.files.shared_folder import check_storage_folder, place_marker
 from slackrl.records import RunFailed, RunFinished, RunRecord, TaskFacts
-from slackrl.storage import check_storage_folder, place_marker
 from slackrl.store import StoreWriter, connect
 from slackrl.store.filesystem import check_local_database
 from slackrl.store.heartbeat import STALE_HEARTBEAT, Heartbeat, owner_alive  # noqa: F401 (both are read from here)

@@ -17,8 +17,8 @@ from typing import Any
 
 import torch
 
-from slackrl.atomicfile import write_atomic
 from slackrl.errors import SlackrlError
+from slackrl.files.atomic import write_atomic
 
 PLAIN_TYPES = (str, int, float, bool, type(None))
 _GLOBAL = re.compile(r"GLOBAL ([\w.]+)")

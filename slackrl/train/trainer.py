@@ -17,12 +17,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from slackrl import artifacts
 from slackrl.algo.buffer import ReplayBuffer
 from slackrl.algo.discrete import DiscreteLearner
 from slackrl.algo.learner import Learner
 from slackrl.config import Budget, TrainConfig
 from slackrl.errors import SlackrlError
+from slackrl.files import artifacts
+from slackrl.files.shared_folder import check_worker_storage
 from slackrl.records import (
     CheckpointSaved,
     EpisodeEnded,
@@ -33,7 +34,6 @@ from slackrl.records import (
     RunStarted,
     Sink,
 )
-from slackrl.storage import check_worker_storage
 from slackrl.train.checkpoint import (
     MemberCheckpoint,
     learner_member_state,
@@ -92,7 +92,7 @@ class GroupSpec:
 
 
 @dataclass
-class Progress:
+class MemberCounters:
     """Per-member counters, carried across checkpoints."""
 
     env_steps: int = 0
@@ -131,7 +131,7 @@ class GroupTrainer:
             use_compile_cache(spec.storage)
         capacity = buffer_capacity(self.cfg, spec.budget, self.info.max_episode_steps)
         self.buffer = ReplayBuffer(self.M, capacity, self.info.obs_dim, self.learner.action_width, self.learner.device)
-        self.progress = [Progress() for _ in members]
+        self.counters = [MemberCounters() for _ in members]
         self.active = np.ones(self.M, dtype=bool)
         self.envs = [make_env(spec.task) for _ in members]
         self.obs = np.zeros((self.M, self.info.obs_dim), dtype=np.float32)
@@ -171,13 +171,13 @@ class GroupTrainer:
             saved = saved if saved is not None else load_checkpoint(checkpoint)
             load_learner_member_state(self.learner, j, saved.learner)
             self.buffer.load_member_state(j, saved.buffer)
-            self.progress[j] = Progress(env_steps=saved.env_steps, episodes=saved.episodes, wall_offset=saved.wall_time)
+            self.counters[j] = MemberCounters(env_steps=saved.env_steps, episodes=saved.episodes, wall_offset=saved.wall_time)
             env.unwrapped.np_random.bit_generator.state = saved.env_rng
             obs, _ = env.reset()
             resumed_from = saved.episodes
         self.obs[j] = np.asarray(obs, dtype=np.float32).reshape(-1)
         self.sink.emit(RunStarted(member.run_id, resumed_from_episode=resumed_from, checkpoint=checkpoint,
-                                  env_steps=self.progress[j].env_steps, precision=self.learner.precision,
+                                  env_steps=self.counters[j].env_steps, precision=self.learner.precision,
                                   compile=self.learner.compile, node=socket.gethostname()))
         if self._done(j):
             self._finish(j)
@@ -225,7 +225,7 @@ class GroupTrainer:
 
     def _step(self) -> None:
         learning_starts = self.cfg.learning_starts
-        steps = np.array([p.env_steps for p in self.progress])
+        steps = np.array([p.env_steps for p in self.counters])
         explore = self.active & (steps >= learning_starts)
         warmup = self.active & ~explore
         actions, log_pi = np.zeros((self.M, self.learner.action_width), np.float32), np.full(self.M, np.nan)
@@ -240,11 +240,11 @@ class GroupTrainer:
                 o2, r, terminated, truncated, _ = self.envs[j].step(
                     env_action(actions[j], info.action_low, info.action_high, info.discrete))
             except Exception as exc:  # an env error fails this member only
-                self._fail(j, f"environment error at env step {self.progress[j].env_steps}: {type(exc).__name__}: {exc}")
+                self._fail(j, f"environment error at env step {self.counters[j].env_steps}: {type(exc).__name__}: {exc}")
                 continue
             o2 = np.asarray(o2, dtype=np.float32).reshape(-1)
             stepped.append(j), next_obs.append(o2), rewards.append(float(r)), terms.append(float(terminated))
-            p = self.progress[j]
+            p = self.counters[j]
             p.env_steps += 1
             p.ep_return += float(r)
             p.ep_length += 1
@@ -260,7 +260,7 @@ class GroupTrainer:
                         np.asarray(ended))
         self.obs[idx] = next_arr
         ready = np.zeros(self.M, dtype=bool)
-        ready[idx] = np.array([self.progress[j].env_steps > learning_starts for j in idx])
+        ready[idx] = np.array([self.counters[j].env_steps > learning_starts for j in idx])
         for _ in range(self.cfg.gradient_steps if ready.any() else 0):
             self._update(ready)
         for j, is_end in zip(idx, ended):
@@ -292,7 +292,7 @@ class GroupTrainer:
     def _end_episode(self, j: int) -> None:
         if self._check_finite(j):
             return
-        p, run_id = self.progress[j], self.spec.members[j].run_id
+        p, run_id = self.counters[j], self.spec.members[j].run_id
         n = int(self.stat_counts[j])
         means = (self.stat_sums[j] / n).tolist() if n else [float("nan")] * len(STAT_NAMES)
         self.sink.emit(EpisodeEnded(
@@ -327,19 +327,19 @@ class GroupTrainer:
         if not bad.any():
             return False
         quantity = CHECKED[int(np.flatnonzero(bad)[0])]
-        self._fail(j, f"non-finite {quantity} by env step {self.progress[j].env_steps} (episode {self.progress[j].episodes})")
+        self._fail(j, f"non-finite {quantity} by env step {self.counters[j].env_steps} (episode {self.counters[j].episodes})")
         return True
 
     def _done(self, j: int) -> bool:
-        p, budget = self.progress[j], self.spec.budget
+        p, budget = self.counters[j], self.spec.budget
         return (p.env_steps if budget.unit == "steps" else p.episodes) >= budget.amount
 
     def _wall(self, j: int) -> float:
-        return self.progress[j].wall_offset + (time.time() - self.started)
+        return self.counters[j].wall_offset + (time.time() - self.started)
 
     def _checkpoint(self, j: int) -> None:
         member = self.spec.members[j]
-        p = self.progress[j]
+        p = self.counters[j]
         path = self._checkpoint_path(member.run_id, p.episodes)
         save_checkpoint(path, MemberCheckpoint(
             run_id=member.run_id,
@@ -359,8 +359,8 @@ class GroupTrainer:
         policy = tensor_bytes(policy_blob(self.learner.member_actor_state(j), self.cfg, self.spec.task,
                                           self.info.obs_dim, self.info.act_dim, self.info.action_low,
                                           self.info.action_high, self.info.discrete))
-        self._end(j, RunFinished(self.spec.members[j].run_id, policy=policy, episodes=self.progress[j].episodes,
-                                 env_steps=self.progress[j].env_steps))
+        self._end(j, RunFinished(self.spec.members[j].run_id, policy=policy, episodes=self.counters[j].episodes,
+                                 env_steps=self.counters[j].env_steps))
 
     def _fail(self, j: int, message: str) -> None:
         self._end(j, RunFailed(self.spec.members[j].run_id, error=message))

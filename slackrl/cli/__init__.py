@@ -7,7 +7,6 @@ from __future__ import annotations
 import enum
 import shutil
 import sys
-from importlib import resources
 from pathlib import Path
 from typing import Callable, List, Optional
 
@@ -16,9 +15,10 @@ from rich.console import Console
 from typer.core import TyperCommand, TyperGroup, TyperOption
 
 from slackrl import __version__
+from slackrl.cli.signals import TERMINATED, Terminated, sigterm_as_interrupt
+from slackrl.cli.terminal import labelled
 from slackrl.errors import INTERRUPTED, RUNTIME_FAILURE, USAGE_ERROR, ConfigError, SlackrlError
-from slackrl.signals import TERMINATED, Terminated, sigterm_as_interrupt
-from slackrl.terminal import labelled
+from slackrl.files.artifacts import file_prefix, results_folder
 
 _WIDTH = shutil.get_terminal_size(fallback=(160, 24)).columns  # logs and pipes get wide tables, not wrapped ones
 console = Console(width=_WIDTH, markup=False)  # names from the database, a TOML file or a flag print as written
@@ -170,28 +170,18 @@ def guarded(fn: Callable[[], int | None]) -> None:
         raise typer.Exit(code)
 
 
-def config_path(path: Path) -> Path:
-    """The experiments file to use: the given one, else the bundled default when ./experiments.toml is absent."""
-    if path == Path("experiments.toml") and not path.exists():
-        return Path(str(resources.files("slackrl") / "experiments.toml"))
-    return path
+def experiments_file(path: Path) -> Path:
+    """:func:`slackrl.experiments.experiments_file`, imported when a command needs it (usage errors stay fast)."""
+    from slackrl.experiments import experiments_file as resolve
 
-
-def results_dir_for(db: str) -> str:
-    """Policies and checkpoints live beside the database (in policies/ and checkpoints/)."""
-    return str(Path(db).parent) if db != ":memory:" else "results"
-
-
-def file_prefix_for(db: str) -> str:
-    """Their names start with the database's: results/a.db and results/b.db never share a file."""
-    return f"{Path(db).stem}-" if db != ":memory:" else ""
+    return resolve(path)
 
 
 def definition_of(config: Path, name: str):
     """``name`` as experiments.toml defines it now (a ``Definition``), or None when the file does not define it."""
     from slackrl.experiments import find_experiment
 
-    experiment = find_experiment(config_path(config), name)
+    experiment = find_experiment(experiments_file(config), name)
     if experiment is None:
         return None
     return definition(experiment)
@@ -255,18 +245,18 @@ def train(
             for name in task:
                 check_task(name)
         chosen = select_experiment(
-            config_path(config), experiment, task, method, seed, steps, episodes, set_, preset.value if preset else None
+            experiments_file(config), experiment, task, method, seed, steps, episodes, set_, preset.value if preset else None
         )
-        from slackrl.progress import SweepProgress
+        from slackrl.cli.progress import SweepProgress
         from slackrl.sweep.scheduler import SweepOptions, run_experiment  # torch and gymnasium load here
 
-        options = SweepOptions(backend.value, workers, group_size, device.value, address, results_dir=results_dir_for(db),
+        options = SweepOptions(backend.value, workers, group_size, device.value, address, results_dir=str(results_folder(db)),
                                keep_checkpoints=keep_checkpoints, retry_failed=retry_failed,
-                               file_prefix=file_prefix_for(db), storage=storage,
+                               file_prefix=file_prefix(db), storage=storage,
                                allow_network_db=allow_network_db, threads=threads)
         live = None
         if tensorboard is not None:
-            from slackrl.tensorboard import LiveTensorBoard
+            from slackrl.export.tensorboard import LiveTensorBoard
 
             live = LiveTensorBoard(tensorboard)
         with SweepProgress(console, enabled=not quiet) as progress:
@@ -297,7 +287,7 @@ def runs(
     db: str = DB_OPTION,
 ) -> None:
     """List runs with their status, episodes done and latest return."""
-    from slackrl.status import runs_table
+    from slackrl.cli.status import runs_table
 
     guarded(lambda: console.print(runs_table(db, experiment)))
 
@@ -308,7 +298,7 @@ def status(
     db: str = DB_OPTION,
 ) -> None:
     """Pending / running / finished / failed runs per experiment, progress and an ETA."""
-    from slackrl.status import status_tables
+    from slackrl.cli.status import status_tables
 
     def body() -> None:
         for table in status_tables(db, experiment):
@@ -323,14 +313,14 @@ def experiments_(
     db: str = DB_OPTION,
 ) -> None:
     """The experiments of experiments.toml and of the database: configs, runs shown and superseded, status counts."""
+    from slackrl.cli.status import experiments_table
     from slackrl.experiments import load_experiments
-    from slackrl.status import experiments_table
 
     def body() -> None:
-        defined = load_experiments(config_path(config))
+        defined = load_experiments(experiments_file(config))
         definitions = {n: definition(e) for n, e in defined.items()}
         descriptions = {n: e.description for n, e in defined.items()}
-        console.print(experiments_table(db, definitions, descriptions, str(config_path(config))))
+        console.print(experiments_table(db, definitions, descriptions, str(experiments_file(config))))
 
     guarded(body)
 
@@ -345,7 +335,7 @@ def tasks(
     Without names: the aliases' tasks and every task experiments.toml names (each built once to read its spaces)."""
 
     def body() -> None:
-        from slackrl.catalogue import describe, known_task_ids, tasks_table
+        from slackrl.cli.catalogue import describe, known_task_ids, tasks_table
         from slackrl.train.envs import check_task
 
         if names:
@@ -355,7 +345,7 @@ def tasks(
         else:
             from slackrl.experiments import load_experiments
 
-            chosen = known_task_ids(t for e in load_experiments(config_path(config)).values() for t in e.tasks)
+            chosen = known_task_ids(t for e in load_experiments(experiments_file(config)).values() for t in e.tasks)
         console.print(tasks_table(describe(t) for t in chosen))
 
     guarded(body)
@@ -382,8 +372,8 @@ def eval_(
 ) -> None:
     """Test every finished run that lacks tests: deterministic actions, perturbed ones with --perturb, and each test
     condition its task lists in experiments.toml (a baseline condition once per seed, as method 'fixed')."""
+    from slackrl.cli.progress import interrupted_or_failed_status
     from slackrl.evaluation import driver
-    from slackrl.progress import interrupted_or_failed_status
 
     def body() -> int:
         n = test_episodes
@@ -468,7 +458,7 @@ def reproduce(
         from slackrl.algo.temperature import delta_loss_curves
         from slackrl.report.reproduction import write_reproduction
 
-        path = write_reproduction(db, experiment, out, docs, config_path(config), cores,
+        path = write_reproduction(db, experiment, out, docs, experiments_file(config), cores,
                                   data_dir=data_dir, delta_loss_curves=delta_loss_curves())
         console.print(f"wrote {path}", highlight=False)
 
@@ -533,11 +523,11 @@ def prune(
 
     def body() -> None:
         open_existing(db).close()  # a missing database is an error, not a new empty one
-        defined = load_experiments(config_path(config))
+        defined = load_experiments(experiments_file(config))
         definitions = {n: definition(e) for n, e in defined.items()}
 
         def make(conn):
-            return plan_prune(conn, definitions, results_dir_for(db), file_prefix_for(db), experiment,
+            return plan_prune(conn, definitions, str(results_folder(db)), file_prefix(db), experiment,
                               failed=not keep_failed)
 
         if not yes:
@@ -566,7 +556,7 @@ def delete(
         open_existing(db).close()
 
         def make(conn):
-            return plan_delete(conn, run_id, results_dir_for(db), file_prefix_for(db))
+            return plan_delete(conn, run_id, str(results_folder(db)), file_prefix(db))
 
         if not yes:
             _print_plan(make(db), done=False)

@@ -14,8 +14,8 @@ from typing import Mapping, Sequence
 import numpy as np
 import pandas as pd
 
-from slackrl.atomicfile import write_atomic
 from slackrl.conditions import BASELINE_METHOD, STANDARD_KINDS
+from slackrl.files.atomic import write_atomic
 from slackrl.report.data import method_order
 from slackrl.report.style import method_label
 from slackrl.revisions import TASK_REVISIONS

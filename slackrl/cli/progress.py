@@ -10,8 +10,8 @@ from typing import TYPE_CHECKING, Callable
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+from slackrl.cli.terminal import labelled
 from slackrl.records import EpisodeEnded, RunFinished, RunRecord, RunStarted
-from slackrl.terminal import labelled
 
 if TYPE_CHECKING:  # the scheduler pulls torch in: `slackrl eval` imports this module for its exit status only
     from slackrl.store.writer import RunRow

@@ -8,13 +8,13 @@ The tables are ``slackrl.results.runs/episodes/tests`` of the runs the report sh
 from __future__ import annotations
 
 import json
-import re
 from pathlib import Path
 
 import pandas as pd
 
-from slackrl.atomicfile import own_folder, write_atomic
 from slackrl.errors import ConfigError, SlackrlError
+from slackrl.files.artifacts import experiment_folder
+from slackrl.files.atomic import own_folder, write_atomic
 from slackrl.store import results
 from slackrl.store.selection import Selection, choose
 from slackrl.store.source import Database
@@ -26,10 +26,7 @@ TABLES = ("runs", "episodes", "tests")
 def default_export_dir(db: str | Path, experiment: str, fmt: str = "csv") -> Path:
     """``<db folder>/<db name>-<experiment>/export/<format>``, beside the report: one folder per format, so
     that TensorBoard's --logdir holds only event folders."""
-    safe = re.sub(r"[^\w.+-]", "_", experiment) or "experiment"
-    if str(db) == ":memory:":
-        return Path("results") / safe / "export" / fmt
-    return Path(db).parent / f"{Path(db).stem}-{safe}" / "export" / fmt
+    return experiment_folder(db, experiment) / "export" / fmt
 
 
 def export_tables(db: Database, experiment: str,
@@ -59,7 +56,7 @@ def export(db: Database, experiment: str, fmt: str, out_dir: str | Path,
     except OSError as exc:
         raise SlackrlError(f"cannot create the export folder {out}: {exc.strerror}") from None
     if fmt == "tensorboard":
-        from slackrl.tensorboard import write_runs
+        from slackrl.export.tensorboard import write_runs
 
         runs = frames["runs"]
         return write_runs(out, runs, frames["episodes"], frames["tests"])

@@ -14,10 +14,10 @@ import socket
 import tempfile
 from pathlib import Path
 
-from slackrl.artifacts import CHECKPOINTS
-from slackrl.atomicfile import own_folder, read_small, write_atomic
 from slackrl.errors import ConfigError, SlackrlError
-from slackrl.store.heartbeat import pid_alive
+from slackrl.files.artifacts import CHECKPOINTS
+from slackrl.files.atomic import own_folder, read_small, write_atomic
+from slackrl.files.processes import pid_alive
 
 
 def check_storage_folder(storage: str) -> Path:

@@ -1,4 +1,5 @@
-"""The names of a run's files (its policy, its checkpoints) and which files a run owns.
+"""The names of a run's files (its policy, its checkpoints), which files a run owns, and the output folders named
+after a database (reports, exports).
 
 The trainer that writes these files and the store that deletes them both read the names from here, so they
 cannot drift apart. Torch-free: the store imports it.
@@ -11,7 +12,9 @@ cluster, a folder every node mounts)::
     {storage}/checkpoints/{prefix}run-{run_id}-ep{episode}.pt
     .{name}.{pid}.tmp                 (a file being written, beside the file it will become)
 
-``prefix`` is the database's name plus '-' (the CLI's choice), so two databases in one folder never share a file.
+``prefix`` is the database's name plus '-' (:func:`file_prefix`), so two databases in one folder never share a file.
+A report and an export go to ``{db folder}/{db name}-{experiment}/report`` and ``.../export/{format}``
+(:func:`experiment_folder`), for the same reason.
 """
 
 from __future__ import annotations
@@ -22,6 +25,27 @@ from pathlib import Path
 
 POLICIES = "policies"
 CHECKPOINTS = "checkpoints"
+IN_MEMORY = ":memory:"
+
+
+def results_folder(db: str | Path) -> Path:
+    """Where a database's policies (and, unless ``--storage`` says otherwise, checkpoints) live: its folder;
+    results/ for an in-memory database."""
+    return Path(db).parent if str(db) != IN_MEMORY else Path("results")
+
+
+def file_prefix(db: str | Path) -> str:
+    """The start of the names of a database's files: results/a.db and results/b.db never share a file."""
+    return f"{Path(db).stem}-" if str(db) != IN_MEMORY else ""
+
+
+def experiment_folder(db: str | Path | None, experiment: str) -> Path:
+    """``{db folder}/{db name}-{experiment}`` (results/slackrl-demo for the default database), the home of an
+    experiment's report and exports; results/{experiment} for an in-memory database or an open connection (None)."""
+    safe = re.sub(r"[^\w.+-]", "_", experiment) or "experiment"
+    if db is None or str(db) == IN_MEMORY:
+        return Path("results") / safe
+    return Path(db).parent / f"{Path(db).stem}-{safe}"
 
 
 def policy_path(results_dir: str | Path, prefix: str, run_id: int) -> Path:

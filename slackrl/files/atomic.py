@@ -13,8 +13,8 @@ import stat
 from pathlib import Path
 from typing import BinaryIO, Callable
 
-from slackrl.artifacts import temporary_path
 from slackrl.errors import SlackrlError
+from slackrl.files.artifacts import temporary_path
 
 _CREATE = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
 _READ = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0)
@@ -41,9 +41,10 @@ class _Recorder:
     disk, as a RuntimeError about positions that names neither the cause nor the file)."""
 
     def __init__(self, fh: BinaryIO) -> None:
-        self.fh, self.error = fh, None
+        self.fh = fh
+        self.error: OSError | None = None
 
-    def write(self, data) -> int:
+    def write(self, data: bytes) -> int:
         try:
             return self.fh.write(data)
         except OSError as exc:
