@@ -3,9 +3,19 @@ and reading back the pictures and videos the package writes."""
 
 from __future__ import annotations
 
+import contextlib
+import io
+import os
+import signal
+import subprocess
+import sys
+import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
+import pytest
+import torch
 from PIL import Image, ImageSequence
 
 from slackrl.algo.buffer import ReplayBuffer
@@ -71,3 +81,94 @@ def gif_frames(path: Path) -> list[np.ndarray]:
     with Image.open(path) as image:
         assert image.format == "GIF"
         return [np.asarray(frame.convert("RGB")) for frame in ImageSequence.Iterator(image)]
+
+
+# ----------------------------------------------------------------------------- `slackrl train` in a subprocess
+REPO = Path(__file__).resolve().parents[1]
+TINY_TOML = "hidden = [32, 32]\nbatch_size = 32\nlearning_starts = 50\n"
+GATED_TASK = "tests.fault_envs:GatedPendulum-v0"
+"""A Pendulum that waits at a gate file: a test holds a run mid-episode (see tests/fault_envs.py)."""
+TIMEOUT = 240.0  # generous: the machine may be shared; every wait polls and returns as soon as it can
+
+
+def wait_for(predicate, what: str, proc: subprocess.Popen | None = None, timeout: float = TIMEOUT, log: Path | None = None):
+    """Poll ``predicate`` until it returns something truthy; fail if ``proc`` exits first or time runs out."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if proc is not None and proc.poll() is not None:
+            value = predicate()
+            if value:
+                return value
+            pytest.fail(f"process exited (rc {proc.returncode}) before {what}:\n{log.read_text() if log else ''}")
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out waiting for {what}:\n{log.read_text() if log and log.exists() else ''}")
+        time.sleep(0.05)
+
+
+class Trainer:
+    """`slackrl train` in a subprocess of its own session, output in a log file."""
+
+    def __init__(self, tmp: Path, args: list[str], env: dict[str, str] | None = None, name: str = "train") -> None:
+        self.log = tmp / f"{name}-{time.monotonic_ns()}.log"
+        # passive OpenMP waits: two processes with two threads each must not spin against each other on 2 cores
+        full_env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_WAIT_POLICY": "PASSIVE", **(env or {})}
+        self._out = self.log.open("w")
+        # Ctrl-C as from a terminal: SIGINT at its default, even when this test runs in a background job, whose
+        # commands start with SIGINT ignored (and Python leaves an inherited 'ignore' in place)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "slackrl.cli", "train", "--quiet", "--device", "cpu", *args],
+            cwd=REPO, env=full_env, stdout=self._out, stderr=subprocess.STDOUT, start_new_session=True,
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        )
+        self.sid = self.proc.pid
+
+    def output(self) -> str:
+        """What it printed, with rich's line wrapping undone."""
+        return " ".join(self.log.read_text().split())
+
+    def wait(self, timeout: float = TIMEOUT) -> int:
+        try:
+            return self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"train did not finish in {timeout}s:\n{self.output()}")
+
+    def kill_driver(self) -> None:
+        """SIGKILL the driver only, as a crash would; its workers must notice and exit on their own."""
+        self.proc.send_signal(signal.SIGKILL)
+        self.proc.wait(30)
+
+    def cleanup(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(30)
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(self.sid, signal.SIGKILL)
+        self._out.close()
+
+
+def write_config(path: Path, name: str, tasks: list[str], methods: list[str], seeds: list[int], episodes: int,
+                 checkpoint_every: int) -> Path:
+    quoted = lambda xs: "[" + ", ".join(f'"{x}"' for x in xs) + "]"  # noqa: E731
+    path.write_text(
+        f"[experiments.{name}]\ntasks = {quoted(tasks)}\nmethods = {quoted(methods)}\nseeds = {list(seeds)}\n"
+        f"episodes = {episodes}\ntest_episodes = 2\n[experiments.{name}.config]\n{TINY_TOML}"
+        f"checkpoint_every = {checkpoint_every}\n"
+    )
+    return path
+
+
+# ----------------------------------------------------------------------------- SB3 model files
+def sb3_zip(path: Path, members: dict[str, bytes]) -> Path:
+    with zipfile.ZipFile(path, "w") as archive:
+        for name, data in members.items():
+            archive.writestr(name, data)
+    return path
+
+
+def torch_bytes(obj) -> bytes:
+    buffer = io.BytesIO()
+    torch.save(obj, buffer)
+    return buffer.getvalue()

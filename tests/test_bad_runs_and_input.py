@@ -29,8 +29,7 @@ from slackrl.store.prune import plan_delete
 from slackrl.sweep.scheduler import SweepOptions, run_experiment
 from slackrl.train.sb3_import import read_sb3_model
 from slackrl.train.tensorfile import load_tensors, save_tensors
-from tests.test_resume import GATED_TASK, Trainer, wait_for, write_config
-from tests.test_security import sb3_zip, torch_bytes
+from tests.helpers import GATED_TASK, Trainer, assert_figure, sb3_zip, torch_bytes, wait_for, write_config
 
 runner = CliRunner()
 TINY = {"hidden": [16], "batch_size": 16, "learning_starts": 50, "checkpoint_every": 0}
@@ -151,7 +150,7 @@ def test_a_method_name_in_mathtext_renders_as_plain_text_in_the_report(tmp_path)
     conn.close()
     result = runner.invoke(app, ["report", "--db", str(db), "--out", str(tmp_path / "out")])
     assert result.exit_code == 0, result.output
-    assert (tmp_path / "out" / "fig2_returns.png").stat().st_size > 0
+    assert_figure(tmp_path / "out" / "fig2_returns.png")
     assert r"$\frac{$" in (tmp_path / "out" / "report.html").read_text()
 
 

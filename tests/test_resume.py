@@ -7,7 +7,6 @@ driver alone (what an OOM killer or a lost node does) and still clean up any wor
 
 from __future__ import annotations
 
-import contextlib
 import datetime as dt
 import os
 import random
@@ -31,13 +30,10 @@ from slackrl.store.heartbeat import owner_alive
 from slackrl.sweep.scheduler import SweepOptions, plan_groups, run_experiment
 from slackrl.train.trainer import train_group
 from tests.dbcheck import check_db, integrity, read_episodes, read_runs
+from tests.helpers import GATED_TASK, TIMEOUT, Trainer, wait_for, write_config
 from tests.processes import session_processes
 
-REPO = Path(__file__).resolve().parents[1]
 TINY = {"hidden": [32, 32], "batch_size": 32, "learning_starts": 50, "checkpoint_every": 1}
-TINY_TOML = "hidden = [32, 32]\nbatch_size = 32\nlearning_starts = 50\n"
-GATED_TASK = "tests.fault_envs:GatedPendulum-v0"
-TIMEOUT = 240.0  # generous: the machine may be shared; every wait below polls and returns as soon as it can
 
 
 # ----------------------------------------------------------------------------- database helpers
@@ -47,64 +43,6 @@ def finished_rows(db: Path) -> dict[int, list[tuple]]:
 
 
 # ----------------------------------------------------------------------------- process helpers
-def wait_for(predicate, what: str, proc: subprocess.Popen | None = None, timeout: float = TIMEOUT, log: Path | None = None):
-    """Poll ``predicate`` until it returns something truthy; fail if ``proc`` exits first or time runs out."""
-    deadline = time.monotonic() + timeout
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if proc is not None and proc.poll() is not None:
-            value = predicate()
-            if value:
-                return value
-            pytest.fail(f"process exited (rc {proc.returncode}) before {what}:\n{log.read_text() if log else ''}")
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out waiting for {what}:\n{log.read_text() if log and log.exists() else ''}")
-        time.sleep(0.05)
-
-
-class Trainer:
-    """`slackrl train` in a subprocess of its own session, output in a log file."""
-
-    def __init__(self, tmp: Path, args: list[str], env: dict[str, str] | None = None, name: str = "train") -> None:
-        self.log = tmp / f"{name}-{time.monotonic_ns()}.log"
-        # passive OpenMP waits: two processes with two threads each must not spin against each other on 2 cores
-        full_env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_WAIT_POLICY": "PASSIVE", **(env or {})}
-        self._out = self.log.open("w")
-        # Ctrl-C as from a terminal: SIGINT at its default, even when this test runs in a background job, whose
-        # commands start with SIGINT ignored (and Python leaves an inherited 'ignore' in place)
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "slackrl.cli", "train", "--quiet", "--device", "cpu", *args],
-            cwd=REPO, env=full_env, stdout=self._out, stderr=subprocess.STDOUT, start_new_session=True,
-            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
-        )
-        self.sid = self.proc.pid
-
-    def output(self) -> str:
-        """What it printed, with rich's line wrapping undone."""
-        return " ".join(self.log.read_text().split())
-
-    def wait(self, timeout: float = TIMEOUT) -> int:
-        try:
-            return self.proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            pytest.fail(f"train did not finish in {timeout}s:\n{self.output()}")
-
-    def kill_driver(self) -> None:
-        """SIGKILL the driver only, as a crash would; its workers must notice and exit on their own."""
-        self.proc.send_signal(signal.SIGKILL)
-        self.proc.wait(30)
-
-    def cleanup(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait(30)
-        with contextlib.suppress(ProcessLookupError, PermissionError):
-            os.killpg(self.sid, signal.SIGKILL)
-        self._out.close()
-
-
 @pytest.fixture
 def trainers(tmp_path):
     started: list[Trainer] = []
@@ -117,17 +55,6 @@ def trainers(tmp_path):
     yield start
     for trainer in started:
         trainer.cleanup()
-
-
-def write_config(path: Path, name: str, tasks: list[str], methods: list[str], seeds: list[int], episodes: int,
-                 checkpoint_every: int) -> Path:
-    quoted = lambda xs: "[" + ", ".join(f'"{x}"' for x in xs) + "]"  # noqa: E731
-    path.write_text(
-        f"[experiments.{name}]\ntasks = {quoted(tasks)}\nmethods = {quoted(methods)}\nseeds = {list(seeds)}\n"
-        f"episodes = {episodes}\ntest_episodes = 2\n[experiments.{name}.config]\n{TINY_TOML}"
-        f"checkpoint_every = {checkpoint_every}\n"
-    )
-    return path
 
 
 def dead_pid() -> int:

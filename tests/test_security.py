@@ -10,7 +10,6 @@ import re
 import shlex
 import sqlite3
 import warnings
-import zipfile
 from collections import OrderedDict
 from pathlib import Path
 
@@ -31,6 +30,7 @@ from slackrl.train.policy import load_policy, load_policy_bytes
 from slackrl.train.sb3_import import read_sb3_model
 from slackrl.train.tensorfile import save_tensors
 from slackrl.train.trainer import GroupSpec, GroupTrainer, MemberSpec
+from tests.helpers import sb3_zip, torch_bytes
 
 FIXTURES = Path(__file__).resolve().parent / "fixtures"
 TINY = {"hidden": [16], "batch_size": 16, "learning_starts": 50, "checkpoint_every": 1}
@@ -292,22 +292,6 @@ def test_train_resuming_from_a_checkpoint_in_another_folder_leaves_that_file(tmp
     assert summary.finished == summary.trained == [1]
     assert their_checkpoint.is_file()
     assert list((mine / "policies").iterdir()) == [mine / "policies" / "run-1.pt"]
-
-
-# ----------------------------------------------------------------------------- SB3 model files
-def sb3_zip(path: Path, members: dict[str, bytes]) -> Path:
-    with zipfile.ZipFile(path, "w") as archive:
-        for name, data in members.items():
-            archive.writestr(name, data)
-    return path
-
-
-def torch_bytes(obj) -> bytes:
-    import io
-
-    buffer = io.BytesIO()
-    torch.save(obj, buffer)
-    return buffer.getvalue()
 
 
 def test_an_sb3_model_is_read_without_unpickling_its_data(tmp_path):

@@ -29,6 +29,7 @@ from slackrl.store import StoreWriter, connect  # noqa: E402
 from slackrl.store.prune import execute, plan_delete, plan_prune  # noqa: E402
 from slackrl.sweep.scheduler import SweepOptions, run_experiment  # noqa: E402
 from slackrl.train.checkpoint import MemberCheckpoint, save_checkpoint  # noqa: E402
+from slackrl.train.policy import load_policy  # noqa: E402
 
 VICTIM_BYTES = b"the victim's own content\n"
 TINY = {"hidden": [16], "batch_size": 16, "learning_starts": 50, "checkpoint_every": 1}
@@ -90,7 +91,8 @@ def test_train_writes_its_policy_and_checkpoints_only_into_the_folder(results, v
     assert summary.finished == [1]
     assert intact(victim)
     policy = artifacts.policy_path(results, "slackrl-", 1)
-    assert policy.is_file() and not policy.is_symlink() and policy.stat().st_size > 1000
+    assert policy.is_file() and not policy.is_symlink()
+    assert load_policy(policy).task == experiment.tasks[0]  # a whole policy file, written where slackrl names it
 
 
 def test_the_storage_probe_and_the_marker_write_through_no_link(results, victim):

@@ -594,6 +594,3 @@ def _render(db: str, run_id: Optional[int], out: Path) -> int:
     console.print(f"wrote {out} ({frames} frames)")
     return 0
 
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(app())
