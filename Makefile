@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: help install demo lint test test-fast reproduce bench bench-gpu bench-precision bench-impedance clean-results
+.PHONY: help install demo lint test test-long test-fast reproduce bench bench-gpu bench-precision bench-impedance clean-results
 .DEFAULT_GOAL := help
 
 help: ## list the targets with what each does (this list)
@@ -33,8 +33,11 @@ lint: install ## ruff (lint and import order) and mypy (strict on algo/, store/,
 	$(BIN)/ruff check slackrl tests benchmarks
 	$(BIN)/mypy
 
-test: lint ## lint, then run the test suite
-	$(BIN)/python -m pytest -q
+test: lint ## lint, then run the test suite (without the learning runs marked long: make test-long)
+	$(BIN)/python -m pytest -q -m "not long"
+
+test-long: install ## the learning runs of several minutes each (the paper preset learns Pendulum; ~5 min on 2 cores)
+	$(BIN)/python -m pytest -q -m long
 
 test-fast: install ## the suite without the tests marked slow (under 2 minutes on 2 cores)
 	$(BIN)/python -m pytest -q -m "not slow"

@@ -31,9 +31,10 @@ def train_and_test(task: str, steps: int, config, tmp_path) -> dict[str, float]:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("preset", ["sb3", "paper"])
+@pytest.mark.parametrize("preset", ["sb3", pytest.param("paper", marks=pytest.mark.long)])
 def test_both_methods_learn_pendulum_within_6000_steps(tmp_path, preset):
-    """sb3: the common SAC; paper: AdaTerm, RMSNorm, squareplus, CAT-soft and L2C2 learn too."""
+    """sb3: the common SAC; paper: AdaTerm, RMSNorm, squareplus, CAT-soft and L2C2 learn too (about 4 minutes on 2
+    cores, so it is marked long: `make test-long`; `make reproduce` trains the paper preset as well)."""
     returns = train_and_test("Pendulum-v1", 6000, build_config(preset, {"checkpoint_every": 0}), tmp_path)
     print(f"{preset} preset deterministic mean returns:", returns)
     assert returns["sac"] > -400, returns
