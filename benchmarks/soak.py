@@ -1,0 +1,133 @@
+"""Does a training worker's memory stay flat? Resident memory of a paper-preset `slackrl train` over a long run.
+
+Trains one group (by default the PyBullet HopperBulletEnv-v0, sac and slack, seed 0: two members) with a budget it
+cannot finish in ``--minutes``, samples the RSS of every process of the run (``/proc/<pid>/status``'s VmRSS: the
+driver and the pool worker that trains the group) every ``--every`` seconds, then stops it with SIGTERM as a scheduler would. The replay
+buffer is sized (``--buffer``) to be full before the warm-up ends, so a filling buffer is not read as growth.
+
+The target: after the warm-up (``--warmup`` minutes) the worker's RSS stays within 5 % of its value at the
+warm-up's end. Prints the samples and the verdict, and appends them to BENCHMARKS.md unless --no-markdown.
+
+    python benchmarks/soak.py --precision fp32 --minutes 30
+    python benchmarks/soak.py --precision bf16 --minutes 30
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from machine import cpu_line, load_line
+
+REPO = Path(__file__).resolve().parents[1]
+TOLERANCE = 0.05
+
+
+def rss_mb(pid: int) -> float | None:
+    """VmRSS of a process in MB (None once it is gone)."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    except (OSError, ValueError):
+        return None
+    return None
+
+
+def session_pids(sid: int) -> list[int]:
+    """The processes of session ``sid`` (the driver started it with a session of its own)."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            except (OSError, IndexError):
+                continue
+            if int(fields[3]) == sid:  # state, ppid, pgrp, session
+                pids.append(int(entry.name))
+    return sorted(pids)
+
+
+def soak(args: argparse.Namespace, folder: Path) -> list[tuple[float, float, float]]:
+    """(minutes, driver MB, worker MB) per sample."""
+    command = [sys.executable, "-m", "slackrl.cli", "train", "--task", args.task, "--method", "sac", "--method", "slack",
+               "--seed", "0", "--steps", "10000000", "--preset", "paper", "--set", f"precision={args.precision}",
+               "--set", f"buffer_size={args.buffer}", "--set", "checkpoint_every=0", "--workers", "2", "--group-size", "2",
+               "--threads", str(args.threads), "--db", str(folder / "soak.db"), "--experiment", "soak", "--quiet"]
+    log = (folder / "train.log").open("w")
+    proc = subprocess.Popen(command, cwd=REPO, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    samples = []
+    start = time.monotonic()
+    try:
+        while (elapsed := time.monotonic() - start) < args.minutes * 60:
+            if proc.poll() is not None:
+                raise SystemExit(f"slackrl train exited early (rc {proc.returncode}): see {folder / 'train.log'}")
+            others = [p for p in session_pids(proc.pid) if p != proc.pid]
+            worker = max((rss_mb(p) or 0.0 for p in others), default=0.0)
+            samples.append((elapsed / 60, rss_mb(proc.pid) or 0.0, worker))
+            print(f"{elapsed / 60:6.1f} min  driver {samples[-1][1]:7.1f} MB  worker {worker:7.1f} MB", flush=True)
+            time.sleep(args.every)
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(120)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+        log.close()
+    return samples
+
+
+def verdict(samples: list[tuple[float, float, float]], warmup: float) -> tuple[float, float, float, bool]:
+    """The worker's MB at the warm-up's end, its largest after it, the growth and whether it is within 5 %."""
+    after = [s for s in samples if s[0] >= warmup]
+    if not after:
+        raise SystemExit("no sample after the warm-up: run longer than --warmup")
+    base, peak = after[0][2], max(s[2] for s in after)
+    growth = (peak - base) / base if base else float("nan")
+    return base, peak, growth, growth <= TOLERANCE
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--task", default="HopperBulletEnv-v0")
+    p.add_argument("--precision", choices=("fp32", "bf16"), default="fp32")
+    p.add_argument("--minutes", type=float, default=30.0)
+    p.add_argument("--warmup", type=float, default=5.0, help="minutes before the RSS is held to its target")
+    p.add_argument("--every", type=float, default=30.0, help="seconds between samples")
+    p.add_argument("--buffer", type=int, default=20_000, help="replay capacity per member (full before the warm-up ends)")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--markdown", type=Path, default=REPO / "BENCHMARKS.md")
+    p.add_argument("--no-markdown", action="store_true")
+    args = p.parse_args()
+    before = load_line()
+    with tempfile.TemporaryDirectory(prefix="slackrl-soak-") as tmp:
+        samples = soak(args, Path(tmp))
+    base, peak, growth, ok = verdict(samples, args.warmup)
+    stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    every = max(1, len(samples) // 12)
+    lines = [f"## {stamp} — worker memory over {args.minutes:g} minutes, paper preset, {args.precision}, {cpu_line()}",
+             "",
+             f"`python benchmarks/soak.py --precision {args.precision} --minutes {args.minutes:g}`: {args.task}, sac and "
+             f"slack (one group of 2 members), buffer {args.buffer} per member, {args.threads} torch thread(s). Load "
+             f"average before {before}, after {load_line()}.", "",
+             f"Worker RSS after the {args.warmup:g}-minute warm-up: {base:.1f} MB, at most {peak:.1f} MB later "
+             f"({growth:+.1%}; target ≤ +{TOLERANCE:.0%}): **{'pass' if ok else 'FAIL'}**.", "",
+             "| minute | driver MB | worker MB |", "|---|---|---|"]
+    lines += [f"| {m:.1f} | {d:.1f} | {w:.1f} |" for m, d, w in samples[::every]]
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if not args.no_markdown:
+        with args.markdown.open("a", encoding="utf-8") as fh:
+            fh.write("\n" + text)
+
+
+if __name__ == "__main__":
+    main()
