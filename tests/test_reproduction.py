@@ -180,9 +180,9 @@ def _one_task_data(slack: list[float], sac: list[float]) -> rdata.ReportData:
 
 def test_a_method_whose_runs_all_failed_is_not_scored_for_its_spread():
     data = _one_task_data(slack=[10.0, 12.0, 11.0], sac=[15.0, 900.0, 1500.0])  # slack's runs all at the floor
-    row = rclaims.claim_f(data).rows[0]
+    row = rclaims.slack_test_return_varies_less(data).rows[0]
     assert row.verdict is Verdict.NOT_SCORED and "every run of slack failed" in row.text and "floor effect" in row.text
-    spread = rclaims.claim_f(_one_task_data(slack=[800.0, 1000.0, 1200.0], sac=[15.0, 900.0, 1500.0])).rows[0]
+    spread = rclaims.slack_test_return_varies_less(_one_task_data(slack=[800.0, 1000.0, 1200.0], sac=[15.0, 900.0, 1500.0])).rows[0]
     assert spread.verdict in rclaims.SCALE
 
 

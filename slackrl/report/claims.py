@@ -166,24 +166,6 @@ def residual_sd(values: np.ndarray, window: int = 11) -> float:
     return float(np.std(residuals, ddof=1))
 
 
-def episode_scores(data: rdata.ReportData, column: str, fraction: float,
-                   statistic: Callable[[np.ndarray], float]) -> pd.DataFrame:
-    """Per finished run: ``statistic`` of ``column`` over the last ``fraction`` of its episodes."""
-    finished = set(data.runs.loc[data.runs["status"] == "finished", "run_id"])
-    frame = data.episodes[data.episodes["run_id"].isin(finished)]
-    rows = []
-    for (run_id, task, method, seed), group in frame.groupby(["run_id", "task", "method", "seed"]):
-        values = group.sort_values("episode")[column].to_numpy(dtype=np.float64)
-        tail = values[-max(1, int(math.ceil(fraction * values.size))):]
-        rows.append({"run_id": run_id, "task": task, "method": method, "seed": seed, "score": statistic(tail)})
-    return pd.DataFrame(rows, columns=["run_id", "task", "method", "seed", "score"])
-
-
-def _mean(values: np.ndarray) -> float:
-    finite = values[np.isfinite(values)]
-    return float(finite.mean()) if finite.size else math.nan
-
-
 # ------------------------------------------------------------------ the claims
 def comparison_claim(key: str, text: str, data: rdata.ReportData, scores: pd.DataFrame, slack_higher: bool,
                      note: str, tasks: Sequence[str] | None = None) -> Claim:
@@ -192,11 +174,11 @@ def comparison_claim(key: str, text: str, data: rdata.ReportData, scores: pd.Dat
     return Claim(key, text, rows, note)
 
 
-def claim_a(data: rdata.ReportData) -> Claim:
+def sac_log_pi_sticks_near_the_target(data: rdata.ReportData) -> Claim:
     """SAC's final ln π within ±0.1 |A| of ln π = −H* (= |A| for H* = −|A|), by an equivalence test."""
     claim = Claim("a", "SAC's mean ln π sticks to the line its temperature tuning pins it at, ln π = −H* = |A| (the "
                        "paper writes −|A|; see the corrections below)")
-    final = episode_scores(data, "log_pi", 0.1, _mean)
+    final = rdata.final_episode_values(data, "log_pi", 0.1)
     for task in data.tasks:
         meta = data.meta[task]
         sac = by_method(final, task)["sac"]
@@ -217,27 +199,27 @@ def claim_a(data: rdata.ReportData) -> Claim:
     return claim
 
 
-def claim_b_lower(data: rdata.ReportData) -> Claim:
+def slack_log_pi_is_lower(data: rdata.ReportData) -> Claim:
     return comparison_claim("b1", "the slack method's mean ln π is clearly lower than SAC's", data,
-                            episode_scores(data, "log_pi", 0.1, _mean), False, "Final ln π as in (a).")
+                            rdata.final_episode_values(data, "log_pi", 0.1), False, "Final ln π as in (a).")
 
 
-def claim_b_fluctuates(data: rdata.ReportData) -> Claim:
+def slack_log_pi_fluctuates_more(data: rdata.ReportData) -> Claim:
     return comparison_claim(
         "b2", "the slack method's ln π fluctuates more than SAC's", data,
-        episode_scores(data, "log_pi", 0.5, residual_sd), True,
+        rdata.final_episode_values(data, "log_pi", 0.5, residual_sd), True,
         "A run's fluctuation: the sd of its episodic ln π around their centred moving median (11 episodes) over the "
         "second half of its episodes, so that a trend (ln π still drifting) does not count as fluctuation.")
 
 
-def claim_c(data: rdata.ReportData) -> Claim:
+def slack_action_norm_is_smaller(data: rdata.ReportData) -> Claim:
     return comparison_claim(
         "c", "the slack method's test action norm is smaller on every task", data,
         rdata.run_test_scores(data.tests, "deterministic", "action_norm"), False,
         "A run's score: the median over its deterministic test episodes of the mean ‖a‖₂/√|A|.")
 
 
-def claim_d(data: rdata.ReportData) -> Claim:
+def slack_test_return_better_or_comparable(data: rdata.ReportData) -> Claim:
     return comparison_claim(
         "d", "deterministic test returns: the slack method better or comparable, except on HalfCheetahM", data,
         rdata.run_test_scores(data.tests, "deterministic"), True,
@@ -246,7 +228,7 @@ def claim_d(data: rdata.ReportData) -> Claim:
         "is left out.", [t for t in data.tasks if data.meta[t].label != "HalfCheetahM"])
 
 
-def claim_d_worst(data: rdata.ReportData) -> Claim:
+def slack_worst_seed_against_sac_best(data: rdata.ReportData) -> Claim:
     claim = Claim("d2", "Fig. 4's worst case: the slack method succeeds at a certain level in every trial, while SAC "
                         "sometimes fails completely (slack's worst seed above SAC's worst)")
     scores = rdata.run_test_scores(data.tests, "deterministic")
@@ -266,13 +248,13 @@ def claim_d_worst(data: rdata.ReportData) -> Claim:
     return claim
 
 
-def claim_e(data: rdata.ReportData) -> Claim:
+def slack_better_on_perturbed_tests(data: rdata.ReportData) -> Claim:
     return comparison_claim("e1", "perturbed tests: the slack method outperforms SAC", data,
                             rdata.run_test_scores(data.tests, "perturbed"), True,
                             "A run's score: the median return of its perturbed test episodes.")
 
 
-def claim_e_drop(data: rdata.ReportData) -> Claim:
+def slack_degrades_less_under_perturbation(data: rdata.ReportData) -> Claim:
     return comparison_claim(
         "e2", "perturbed tests: SAC suffers the larger degradation", data, rdata.perturbation_drops(data.tests), True,
         "A run's drop: its perturbed test score minus its deterministic one (medians of the test episodes' returns; "
@@ -283,7 +265,7 @@ FLOOR = 0.1
 """A method's runs that all score within this fraction of a task's range above its lowest score have failed."""
 
 
-def claim_f(data: rdata.ReportData) -> Claim:
+def slack_test_return_varies_less(data: rdata.ReportData) -> Claim:
     """Smaller variance across seeds of the deterministic test return (one-sided F tests of the variances)."""
     claim = Claim("f", "smaller variance of the test return across seeds for the slack method")
     scores = rdata.run_test_scores(data.tests, "deterministic")
@@ -323,9 +305,9 @@ over-learning") or lower (HopperB, HalfCheetahB: "R tends to be worse"). HalfChe
 training (better early, worse later), so their final returns carry no stated direction."""
 
 
-def claim_g(data: rdata.ReportData) -> Claim:
+def training_returns_as_in_fig2(data: rdata.ReportData) -> Claim:
     claim = Claim("g", "Fig. 2's training returns: slack higher on HopperM and AntM, lower on HopperB and HalfCheetahB")
-    final = episode_scores(data, "episode_return", 0.1, _mean)
+    final = rdata.final_episode_values(data, "episode_return", 0.1)
     for task in data.tasks:
         label = data.meta[task].label
         if label in TRAINING_DIRECTIONS:
@@ -335,9 +317,18 @@ def claim_g(data: rdata.ReportData) -> Claim:
     return claim
 
 
-CLAIMS: Sequence[Callable[[rdata.ReportData], Claim]] = (
-    claim_a, claim_b_lower, claim_b_fluctuates, claim_c, claim_d, claim_d_worst, claim_e, claim_e_drop, claim_f,
-    claim_g)
+CLAIMS: Sequence[Callable[[rdata.ReportData], Claim]] = (  # the paper's claims (a)–(g), in its order
+    sac_log_pi_sticks_near_the_target,
+    slack_log_pi_is_lower,
+    slack_log_pi_fluctuates_more,
+    slack_action_norm_is_smaller,
+    slack_test_return_better_or_comparable,
+    slack_worst_seed_against_sac_best,
+    slack_better_on_perturbed_tests,
+    slack_degrades_less_under_perturbation,
+    slack_test_return_varies_less,
+    training_returns_as_in_fig2,
+)
 
 
 def measure_claims(data: rdata.ReportData) -> list[Claim]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import pandas as pd
@@ -365,22 +365,24 @@ def perturbation_drops(tests: pd.DataFrame) -> pd.DataFrame:
     return both
 
 
+def finite_mean(values: np.ndarray) -> float:
+    """The mean of the finite values (NaN when there are none)."""
+    finite = values[np.isfinite(values)]
+    return float(finite.mean()) if finite.size else math.nan
+
+
 def final_episode_values(data: ReportData, column: str = "episode_return", fraction: float = 0.1,
-                         statistic: str = "mean") -> pd.DataFrame:
-    """Per finished run: the mean (or 'sd', ddof 1) of ``column`` over the last ``fraction`` of its episodes (at
-    least one; at least two for 'sd'). Columns: run_id, task, method, seed, score."""
+                         statistic: Callable[[np.ndarray], float] = finite_mean) -> pd.DataFrame:
+    """Per finished run: ``statistic`` of the finite values of ``column`` over the last ``fraction`` of its episodes
+    (at least one episode). Columns: run_id, task, method, seed, score."""
     finished = set(data.runs.loc[data.runs["status"] == "finished", "run_id"])
     frame = data.episodes[data.episodes["run_id"].isin(finished)]
     rows = []
     for (run_id, task, method, seed), group in frame.groupby(["run_id", "task", "method", "seed"]):
         values = group.sort_values("episode")[column].to_numpy(dtype=np.float64)
-        k = max(2 if statistic == "sd" else 1, int(math.ceil(fraction * values.size)))
-        tail = values[-k:][np.isfinite(values[-k:])]
-        if statistic == "sd":
-            score = float(tail.std(ddof=1)) if tail.size > 1 else math.nan
-        else:
-            score = float(tail.mean()) if tail.size else math.nan
-        rows.append({"run_id": run_id, "task": task, "method": method, "seed": seed, "score": score})
+        tail = values[-max(1, int(math.ceil(fraction * values.size))):]
+        rows.append({"run_id": run_id, "task": task, "method": method, "seed": seed,
+                     "score": statistic(tail[np.isfinite(tail)])})
     return pd.DataFrame(rows, columns=["run_id", "task", "method", "seed", "score"])
 
 
