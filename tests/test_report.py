@@ -334,6 +334,21 @@ def test_aggregate_statistics(report):
     assert "| task |" in md and "Slack (proposal)" in md and "IQM [95% CI]" in md
 
 
+def test_aggregate_estimates_are_typed_and_written_as_text_only_in_the_tables(db):
+    """The statistics carry (metric, statistic, pair, method) as values; 'slack > sac' and the labels appear only
+    when a table is written. The synthetic slack tests beat SAC's on every task: P(slack > SAC) = 1."""
+    from slackrl.report.style import method_label
+
+    statistics = tables.compute(rdata.load(db, "study"), np.random.default_rng(0), reps=REPS)
+    poi = next(e for e in statistics.aggregate if e.metric == "test_return" and e.statistic == "prob_improvement")
+    assert (poi.pair, poi.method, poi.n_tasks, poi.interval.point) == (("slack", "sac"), "slack", 2, 1.0)
+    assert {e.statistic for e in statistics.aggregate} == {"iqm", "prob_improvement"}
+    shown = statistics.aggregate_table(method_label)
+    row = shown[(shown.metric == "test_return") & (shown.statistic == "P(X > Y)")].iloc[0]
+    assert (row.method, row.pair) == ("Slack (proposal) > SAC", "Slack (proposal) vs SAC")
+    assert set(statistics.aggregate_table().pair) == {"slack vs sac"}
+
+
 # ------------------------------------------------------------------ partial and odd data
 def test_single_method_single_seed_and_other_formats(db, tmp_path):
     result = build_report(db, "solo", out_dir=tmp_path, formats=("png", "pdf", "svg"), reps=REPS, kind="violin")
