@@ -84,6 +84,61 @@ def curves(episodes, every: int = 5) -> str:
     return "\n".join(lines) + "\n"
 
 
+class EffortsWithoutPayload:
+    """A policy under test in the Weight test that observes the actuators' efforts less the payload's gravity torque
+    J(q)ᵀ (−m g) at the measured angles, i.e. roughly the efforts Vanilla shows it, everything else as measured.
+    Its log-likelihoods come from the wrapped policy."""
+
+    def __init__(self, act, payload_mass: float) -> None:
+        from slackrl.tasks.arm import ArmKinematics, load_model
+
+        self.act, self.kinematics = act, ArmKinematics(load_model())
+        self.load = -self.kinematics.model.opt.gravity * payload_mass  # N, what holding the payload takes
+
+    def __call__(self, obs):
+        import numpy as np
+
+        from slackrl.tasks.impedance import OBS_LAYOUT
+
+        seen = np.array(obs, dtype=np.float64)
+        _, jac = self.kinematics.position_and_jacobian(seen[OBS_LAYOUT["angle"]])
+        seen[OBS_LAYOUT["effort"]] -= jac.T @ self.load
+        return self.act(seen.astype(np.float32))
+
+    def __getattr__(self, name: str):
+        return getattr(self.act, name)
+
+
+def weight_diagnosis(runs, episodes: int) -> str:
+    """Why trained policies fail the Weight test: per method, the mean return and exceedance over seeds × episodes
+    in Vanilla, in Weight, and in Weight with the payload's torque taken out of the efforts the policy observes (the
+    same trajectories each). If the last is close to Vanilla, the policy fails on inputs it never saw, not on the
+    payload's physics."""
+    import numpy as np
+
+    from slackrl.evaluation.episodes import evaluate_act, policy_act
+    from slackrl.train.policy import load_policy
+
+    payload = {"payload_mass": 0.5}
+    rows: dict[str, dict[str, list[tuple[float, float]]]] = {}
+    for run in runs[(runs["status"] == "finished") & runs["method"].isin(("sac", "slack"))].itertuples():
+        policy = load_policy(run.policy_path)
+        plain = policy_act(policy)
+        cases = {"Vanilla": (plain, "vanilla", {}), "Weight": (plain, "weight", payload),
+                 "Weight, efforts without the payload's torque": (EffortsWithoutPayload(plain, 0.5), "weight", payload)}
+        for name, (act, kind, kwargs) in cases.items():
+            results = evaluate_act(act, policy.task, int(run.seed), episodes, kind, env_kwargs=kwargs)
+            rows.setdefault(run.method, {}).setdefault(name, []).extend(
+                (r.episode_return, r.metrics["exceedance"]) for r in results)
+    lines = ["| Method | Test | Return [-] | Threshold exceedance [%] |", "|---|---|---|---|"]
+    for method, cases in rows.items():
+        for name, values in cases.items():
+            ret, exc = np.asarray(values).T
+            lines.append(f"| {'SAC' if method == 'sac' else 'Proposal'} | {name} | {ret.mean():.2f} ({ret.std():.2f}) |"
+                         f" {exc.mean():.2f} ({exc.std():.2f}) |")
+    return "\n".join(lines) + "\n"
+
+
 def cpu_name() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -94,7 +149,8 @@ def cpu_name() -> str:
     return platform.processor() or "unknown CPU"
 
 
-def section(experiment: str, command: str, budget: str, ours: str, verdict: str, ok: bool, curve: str) -> str:
+def section(experiment: str, command: str, budget: str, ours: str, verdict: str, ok: bool, curve: str,
+            weight: str) -> str:
     stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     try:
         rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True,
@@ -120,6 +176,11 @@ def section(experiment: str, command: str, budget: str, ours: str, verdict: str,
         "Training curves (mean over seeds; the paper's Table I has SAC's test ln π at 6.16, its constraint binding):",
         "",
         curve.rstrip(),
+        "",
+        "The Weight test, diagnosed (the same trajectories; mean (SD) over seeds × test episodes): the trained policies"
+        " again, observing the efforts less the payload's gravity torque J(q)ᵀ(−m g):",
+        "",
+        weight.rstrip(),
         "",
     ]) + "\n"
 
@@ -154,21 +215,24 @@ def main(argv: list[str] | None = None) -> int:
     ok, verdict = vanilla_check(table, best_constant_return(tests))
     ours = condition_table.markdown(table)
     curve = curves(results.episodes(args.db, args.experiment, config_hash=trained))
+    experiment_runs = results.runs(args.db, args.experiment, config_hash=trained)
+    weight = weight_diagnosis(experiment_runs, args.test_episodes or 10)
     experiment = get_experiment(REPO / "experiments.toml", args.experiment)
     amount = args.episodes or experiment.budget.amount
     unit = "episodes" if args.episodes else experiment.budget.unit
     budget = f"{len(experiment.seeds)} seeds × {amount} {unit} per run, the {experiment.preset} preset"
-    print(f"\nOurs:\n{ours}\nThe paper's:\n{PAPER_TABLE_1}\nCurves:\n{curve}\n{'PASS' if ok else 'FAIL'}: {verdict}")
+    print(f"\nOurs:\n{ours}\nThe paper's:\n{PAPER_TABLE_1}\nCurves:\n{curve}\nWeight, diagnosed:\n{weight}\n"
+          f"{'PASS' if ok else 'FAIL'}: {verdict}")
     if not args.no_markdown:
         with open(REPO / "docs" / "impedance.md", "a", encoding="utf-8") as handle:
             command = " ".join(["python benchmarks/impedance.py", *(argv if argv is not None else sys.argv[1:])])
-            handle.write("\n" + section(args.experiment, command, budget, ours, verdict, ok, curve))
+            handle.write("\n" + section(args.experiment, command, budget, ours, verdict, ok, curve, weight))
         print("appended to docs/impedance.md")
         from slackrl.report.reproduction import write_kept_block
 
         study = ("## The robot study: Table I in simulation\n\nThe newest `make bench-impedance` entry of "
                  "[docs/impedance.md](docs/impedance.md) (which has the task's design notes and every earlier entry):\n\n")
-        entry = section(args.experiment, command, budget, ours, verdict, ok, curve).replace("## ", "### ", 1)
+        entry = section(args.experiment, command, budget, ours, verdict, ok, curve, weight).replace("## ", "### ", 1)
         write_kept_block(REPO / "REPRODUCTION.md", study + entry)
         print("and written into REPRODUCTION.md's robot-study section")
     return 0 if ok else 1
