@@ -10,7 +10,6 @@ import re
 import shlex
 import sqlite3
 import warnings
-import zipfile
 from collections import OrderedDict
 from pathlib import Path
 
@@ -18,11 +17,11 @@ import numpy as np
 import pytest
 import torch
 
-from slackrl import artifacts
 from slackrl.config import build_config
 from slackrl.errors import SlackrlError, SlackrlWarning
 from slackrl.evaluation.driver import run_eval
 from slackrl.experiments import Budget, Experiment
+from slackrl.files import artifacts
 from slackrl.records import CheckpointSaved, EpisodeEnded, ListSink, RunFailed, RunFinished, RunStarted
 from slackrl.store import StoreWriter, connect
 from slackrl.sweep.scheduler import SweepOptions, run_experiment
@@ -31,6 +30,7 @@ from slackrl.train.policy import load_policy, load_policy_bytes
 from slackrl.train.sb3_import import read_sb3_model
 from slackrl.train.tensorfile import save_tensors
 from slackrl.train.trainer import GroupSpec, GroupTrainer, MemberSpec
+from tests.helpers import sb3_zip, torch_bytes
 
 FIXTURES = Path(__file__).resolve().parent / "fixtures"
 TINY = {"hidden": [16], "batch_size": 16, "learning_starts": 50, "checkpoint_every": 1}
@@ -169,7 +169,7 @@ def test_a_checkpoint_of_the_previous_release_resumes(tmp_path, one_torch_thread
     assert learner.temperature.state_dict()["log_alpha"][0] == saved["learner"]["temperature"]["log_alpha"]
     torch.testing.assert_close(trainer.buffer.obs[0, :402], saved["buffer"]["obs"], rtol=0, atol=0)
     assert learner.replay_rngs[0].bit_generator.state == saved["learner"]["replay_rng"]
-    assert trainer.progress[0].env_steps == 400 and trainer.progress[0].episodes == 2
+    assert trainer.counters[0].env_steps == 400 and trainer.counters[0].episodes == 2
     trainer.run()
     (started,) = sink.of_type(RunStarted)
     (episode,) = sink.of_type(EpisodeEnded)
@@ -292,22 +292,6 @@ def test_train_resuming_from_a_checkpoint_in_another_folder_leaves_that_file(tmp
     assert summary.finished == summary.trained == [1]
     assert their_checkpoint.is_file()
     assert list((mine / "policies").iterdir()) == [mine / "policies" / "run-1.pt"]
-
-
-# ----------------------------------------------------------------------------- SB3 model files
-def sb3_zip(path: Path, members: dict[str, bytes]) -> Path:
-    with zipfile.ZipFile(path, "w") as archive:
-        for name, data in members.items():
-            archive.writestr(name, data)
-    return path
-
-
-def torch_bytes(obj) -> bytes:
-    import io
-
-    buffer = io.BytesIO()
-    torch.save(obj, buffer)
-    return buffer.getvalue()
 
 
 def test_an_sb3_model_is_read_without_unpickling_its_data(tmp_path):

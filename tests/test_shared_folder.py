@@ -17,18 +17,19 @@ import torch
 matplotlib.use("Agg")
 from matplotlib.figure import Figure  # noqa: E402
 
-from slackrl import artifacts  # noqa: E402
-from slackrl.atomicfile import read_small, write_atomic  # noqa: E402
 from slackrl.errors import SlackrlError  # noqa: E402
 from slackrl.experiments import Budget, Experiment  # noqa: E402
 from slackrl.export import export  # noqa: E402
+from slackrl.files import artifacts  # noqa: E402
+from slackrl.files.atomic import read_small, write_atomic  # noqa: E402
+from slackrl.files.shared_folder import check_storage_folder, place_marker  # noqa: E402
 from slackrl.records import EpisodeEnded, RunFinished, RunStarted, TaskFacts  # noqa: E402
 from slackrl.report import figures  # noqa: E402
-from slackrl.storage import check_storage_folder, place_marker  # noqa: E402
 from slackrl.store import StoreWriter, connect  # noqa: E402
 from slackrl.store.prune import execute, plan_delete, plan_prune  # noqa: E402
 from slackrl.sweep.scheduler import SweepOptions, run_experiment  # noqa: E402
 from slackrl.train.checkpoint import MemberCheckpoint, save_checkpoint  # noqa: E402
+from slackrl.train.policy import load_policy  # noqa: E402
 
 VICTIM_BYTES = b"the victim's own content\n"
 TINY = {"hidden": [16], "batch_size": 16, "learning_starts": 50, "checkpoint_every": 1}
@@ -90,7 +91,8 @@ def test_train_writes_its_policy_and_checkpoints_only_into_the_folder(results, v
     assert summary.finished == [1]
     assert intact(victim)
     policy = artifacts.policy_path(results, "slackrl-", 1)
-    assert policy.is_file() and not policy.is_symlink() and policy.stat().st_size > 1000
+    assert policy.is_file() and not policy.is_symlink()
+    assert load_policy(policy).task == experiment.tasks[0]  # a whole policy file, written where slackrl names it
 
 
 def test_the_storage_probe_and_the_marker_write_through_no_link(results, victim):
@@ -121,7 +123,7 @@ def test_a_fifo_or_a_device_named_like_a_marker_does_not_hang_train(results, pla
 def test_a_full_disk_during_a_checkpoint_write_says_so_and_names_the_file(results, monkeypatch):
     """A file that accepts 4096 bytes and then reports ENOSPC, as a full disk does: torch.save alone turns that into
     a RuntimeError about stream positions."""
-    from slackrl import atomicfile
+    from slackrl.files import atomic as atomicfile
 
     class FullDisk:
         def __init__(self, fh):
