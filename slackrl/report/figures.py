@@ -175,6 +175,13 @@ def _empty(ax: Axes, text: str = "no data") -> Axes:
 
 
 # ------------------------------------------------------------------ figure layout
+def row_label(fig: Figure, text: str, fontsize: float = 9) -> None:
+    """The figure's shared y label, wrapped onto as many lines as the figure's height needs (a label longer than
+    the figure is tall would run off the picture)."""
+    per_line = max(20, int(fig.get_figheight() * 72 / (0.7 * fontsize)))
+    fig.supylabel(textwrap.fill(text, per_line), fontsize=fontsize)
+
+
 def task_grid(tasks: Sequence[str], meta: Mapping[str, rdata.TaskMeta]) -> tuple[Figure, dict[str, Axes]]:
     """A figure with one panel per task, one row per simulator (MuJoCo, PyBullet, Other); extra cells hidden."""
     rows = [[t for t in tasks if meta[t].simulator == sim] for sim in rdata.SIMULATORS]
@@ -239,7 +246,7 @@ def curve_figure(data: rdata.ReportData, column: str, ylabel: str, x: str = "epi
             else:
                 ax.xaxis.set_major_locator(MaxNLocator(nbins="auto", steps=[1, 2, 5, 10], integer=True))
         fig.supxlabel("Episode" if x == "episodes" else "Environment step", fontsize=9)
-        fig.supylabel(ylabel, fontsize=9)
+        row_label(fig, ylabel)
         add_legend(fig, [m for m in data.methods if m in drawn],
                    [_reference_handle(line_label)] if drawn_lines and line_label else ())
     return fig
@@ -312,7 +319,7 @@ def score_figure(data: rdata.ReportData, scores: Mapping[str, Mapping[str, np.nd
                 task_scores = min_max_normalize(task_scores, (bounds or {}).get(task))
                 ax.set_ylim(-0.08, 1.08)
             plot_scores(ax, task_scores, data.methods, kind=kind, rng=rng)
-        fig.supylabel(ylabel, fontsize=9)
+        row_label(fig, ylabel)
         add_legend(fig, data.methods)
     return fig
 
