@@ -1,8 +1,10 @@
 """Does a training worker's memory stay flat? Resident memory of a paper-preset `slackrl train` over a long run.
 
 Trains one group (by default the PyBullet HopperBulletEnv-v0, sac and slack, seed 0: two members) with a budget it
-cannot finish in ``--minutes``, samples the RSS of every process of the run (``/proc/<pid>/status``'s VmRSS: the
-driver and the pool worker that trains the group) every ``--every`` seconds, then stops it with SIGTERM as a scheduler would. The replay
+cannot finish in ``--minutes``, samples the RSS (``/proc/<pid>/status``'s VmRSS) of the process that trains it every
+``--every`` seconds, then stops it with SIGTERM as a scheduler would. One group is trained in the driver process
+itself (the scheduler starts no pool for a single group), so that process is the worker measured; with a pool it
+is the largest of the run's processes. The replay
 buffer is sized (``--buffer``) to be full before the warm-up ends, so a filling buffer is not read as growth.
 
 The target: after the warm-up (``--warmup`` minutes) the worker's RSS stays within 5 % of its value at the
@@ -56,10 +58,10 @@ def session_pids(sid: int) -> list[int]:
 
 
 def soak(args: argparse.Namespace, folder: Path) -> list[tuple[float, float, float]]:
-    """(minutes, driver MB, worker MB) per sample."""
+    """(minutes, MB of every process of the run together, MB of the one that trains) per sample."""
     command = [sys.executable, "-m", "slackrl.cli", "train", "--task", args.task, "--method", "sac", "--method", "slack",
                "--seed", "0", "--steps", "10000000", "--preset", "paper", "--set", f"precision={args.precision}",
-               "--set", f"buffer_size={args.buffer}", "--set", "checkpoint_every=0", "--workers", "2", "--group-size", "2",
+               "--set", f"buffer_size={args.buffer}", "--set", "checkpoint_every=0", "--group-size", "2",
                "--threads", str(args.threads), "--db", str(folder / "soak.db"), "--experiment", "soak", "--quiet"]
     log = (folder / "train.log").open("w")
     proc = subprocess.Popen(command, cwd=REPO, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
@@ -69,10 +71,10 @@ def soak(args: argparse.Namespace, folder: Path) -> list[tuple[float, float, flo
         while (elapsed := time.monotonic() - start) < args.minutes * 60:
             if proc.poll() is not None:
                 raise SystemExit(f"slackrl train exited early (rc {proc.returncode}): see {folder / 'train.log'}")
-            others = [p for p in session_pids(proc.pid) if p != proc.pid]
-            worker = max((rss_mb(p) or 0.0 for p in others), default=0.0)
-            samples.append((elapsed / 60, rss_mb(proc.pid) or 0.0, worker))
-            print(f"{elapsed / 60:6.1f} min  driver {samples[-1][1]:7.1f} MB  worker {worker:7.1f} MB", flush=True)
+            sizes = [rss_mb(p) or 0.0 for p in session_pids(proc.pid)]
+            samples.append((elapsed / 60, sum(sizes), max(sizes, default=0.0)))
+            print(f"{elapsed / 60:6.1f} min  all {samples[-1][1]:7.1f} MB  training process {samples[-1][2]:7.1f} MB",
+                  flush=True)
             time.sleep(args.every)
     finally:
         if proc.poll() is None:
@@ -86,7 +88,7 @@ def soak(args: argparse.Namespace, folder: Path) -> list[tuple[float, float, flo
 
 
 def verdict(samples: list[tuple[float, float, float]], warmup: float) -> tuple[float, float, float, bool]:
-    """The worker's MB at the warm-up's end, its largest after it, the growth and whether it is within 5 %."""
+    """The training process's MB at the warm-up's end, its largest after it, the growth and whether it is within 5 %."""
     after = [s for s in samples if s[0] >= warmup]
     if not after:
         raise SystemExit("no sample after the warm-up: run longer than --warmup")
@@ -116,11 +118,11 @@ def main() -> None:
     lines = [f"## {stamp} — worker memory over {args.minutes:g} minutes, paper preset, {args.precision}, {cpu_line()}",
              "",
              f"`python benchmarks/soak.py --precision {args.precision} --minutes {args.minutes:g}`: {args.task}, sac and "
-             f"slack (one group of 2 members), buffer {args.buffer} per member, {args.threads} torch thread(s). Load "
+             f"slack (one group of 2 members, trained in the driver process), buffer {args.buffer} per member, {args.threads} torch thread(s). Load "
              f"average before {before}, after {load_line()}.", "",
-             f"Worker RSS after the {args.warmup:g}-minute warm-up: {base:.1f} MB, at most {peak:.1f} MB later "
+             f"RSS of the training process after the {args.warmup:g}-minute warm-up: {base:.1f} MB, at most {peak:.1f} MB later "
              f"({growth:+.1%}; target ≤ +{TOLERANCE:.0%}): **{'pass' if ok else 'FAIL'}**.", "",
-             "| minute | driver MB | worker MB |", "|---|---|---|"]
+             "| minute | all processes, MB | training process, MB |", "|---|---|---|"]
     lines += [f"| {m:.1f} | {d:.1f} | {w:.1f} |" for m, d, w in samples[::every]]
     text = "\n".join(lines) + "\n"
     print(text)

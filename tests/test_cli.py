@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import os
 import sqlite3
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
@@ -46,8 +49,13 @@ def test_version_and_help():
 
 
 def test_shell_completion_script():
-    result = invoke("--show-completion", "bash")
-    assert result.exit_code == 0 and "complete -o default -F" in result.output and "_COMPLETE=complete_bash" in result.output
+    """`--show-completion` prints the script of the shell it is run from, found among its parent processes: here a
+    bash that runs it as one command of two (so that bash forks instead of exec'ing it), whatever runs the tests
+    (`make test` runs them under /bin/sh, which Typer has no script for)."""
+    done = subprocess.run(["bash", "-c", '"$0" -m slackrl.cli --show-completion; exit $?', sys.executable],
+                          capture_output=True, text=True, timeout=120, cwd=Path(__file__).resolve().parents[1])
+    assert done.returncode == 0, done.stderr
+    assert "complete -o default -F" in done.stdout and "_COMPLETE=complete_bash" in done.stdout
 
 
 @pytest.mark.slow
