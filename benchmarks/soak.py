@@ -7,8 +7,9 @@ itself (the scheduler starts no pool for a single group), so that process is the
 is the largest of the run's processes. The replay
 buffer is sized (``--buffer``) to be full before the warm-up ends, so a filling buffer is not read as growth.
 
-The target: after the warm-up (``--warmup`` minutes) the worker's RSS stays within 5 % of its value at the
-warm-up's end. Prints the samples and the verdict, and appends them to BENCHMARKS.md unless --no-markdown.
+The target: after the warm-up the training process's RSS stays within 5 % of its value at the warm-up's end. The
+warm-up ends at the first sample after both ``--warmup`` minutes and a full replay buffer (the env steps come from
+the run's database): before that, memory grows by design (the buffer's pages, the first updates' optimiser state). Prints the samples and the verdict, and appends them to BENCHMARKS.md unless --no-markdown.
 
     python benchmarks/soak.py --precision fp32 --minutes 30
     python benchmarks/soak.py --precision bf16 --minutes 30
@@ -20,6 +21,7 @@ import argparse
 import datetime as dt
 import os
 import signal
+import sqlite3
 import subprocess
 import sys
 import tempfile
@@ -57,8 +59,17 @@ def session_pids(sid: int) -> list[int]:
     return sorted(pids)
 
 
-def soak(args: argparse.Namespace, folder: Path) -> list[tuple[float, float, float]]:
-    """(minutes, MB of every process of the run together, MB of the one that trains) per sample."""
+def env_steps(db: Path) -> int:
+    """The most env steps any member has recorded (0 before its first episode)."""
+    try:
+        with sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5) as conn:
+            return int(conn.execute("SELECT COALESCE(MAX(env_step), 0) FROM episodes").fetchone()[0])
+    except sqlite3.Error:
+        return 0
+
+
+def soak(args: argparse.Namespace, folder: Path) -> list[tuple[float, int, float, float]]:
+    """(minutes, env steps, MB of every process of the run together, MB of the one that trains) per sample."""
     command = [sys.executable, "-m", "slackrl.cli", "train", "--task", args.task, "--method", "sac", "--method", "slack",
                "--seed", "0", "--steps", "10000000", "--preset", "paper", "--set", f"precision={args.precision}",
                "--set", f"buffer_size={args.buffer}", "--set", "checkpoint_every=0", "--group-size", "2",
@@ -72,9 +83,9 @@ def soak(args: argparse.Namespace, folder: Path) -> list[tuple[float, float, flo
             if proc.poll() is not None:
                 raise SystemExit(f"slackrl train exited early (rc {proc.returncode}): see {folder / 'train.log'}")
             sizes = [rss_mb(p) or 0.0 for p in session_pids(proc.pid)]
-            samples.append((elapsed / 60, sum(sizes), max(sizes, default=0.0)))
-            print(f"{elapsed / 60:6.1f} min  all {samples[-1][1]:7.1f} MB  training process {samples[-1][2]:7.1f} MB",
-                  flush=True)
+            samples.append((elapsed / 60, env_steps(folder / "soak.db"), sum(sizes), max(sizes, default=0.0)))
+            print(f"{elapsed / 60:6.1f} min  {samples[-1][1]:7d} steps  all {samples[-1][2]:7.1f} MB  training process"
+                  f" {samples[-1][3]:7.1f} MB", flush=True)
             time.sleep(args.every)
     finally:
         if proc.poll() is None:
@@ -87,14 +98,16 @@ def soak(args: argparse.Namespace, folder: Path) -> list[tuple[float, float, flo
     return samples
 
 
-def verdict(samples: list[tuple[float, float, float]], warmup: float) -> tuple[float, float, float, bool]:
-    """The training process's MB at the warm-up's end, its largest after it, the growth and whether it is within 5 %."""
-    after = [s for s in samples if s[0] >= warmup]
-    if not after:
-        raise SystemExit("no sample after the warm-up: run longer than --warmup")
-    base, peak = after[0][2], max(s[2] for s in after)
+def verdict(samples: list[tuple[float, int, float, float]], warmup: float,
+            buffer: int) -> tuple[float, float, float, float, bool]:
+    """When the warm-up ended (minutes), the training process's MB then, its largest after, the growth and whether
+    it is within 5 %."""
+    after = [s for s in samples if s[0] >= warmup and s[1] >= buffer]
+    if len(after) < 2:
+        raise SystemExit(f"the buffer ({buffer} steps) was not full before the end: run longer, or pass a smaller --buffer")
+    base, peak = after[0][3], max(s[3] for s in after)
     growth = (peak - base) / base if base else float("nan")
-    return base, peak, growth, growth <= TOLERANCE
+    return after[0][0], base, peak, growth, growth <= TOLERANCE
 
 
 def main() -> None:
@@ -112,7 +125,7 @@ def main() -> None:
     before = load_line()
     with tempfile.TemporaryDirectory(prefix="slackrl-soak-") as tmp:
         samples = soak(args, Path(tmp))
-    base, peak, growth, ok = verdict(samples, args.warmup)
+    start, base, peak, growth, ok = verdict(samples, args.warmup, args.buffer)
     stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     every = max(1, len(samples) // 12)
     lines = [f"## {stamp} — worker memory over {args.minutes:g} minutes, paper preset, {args.precision}, {cpu_line()}",
@@ -120,10 +133,11 @@ def main() -> None:
              f"`python benchmarks/soak.py --precision {args.precision} --minutes {args.minutes:g}`: {args.task}, sac and "
              f"slack (one group of 2 members, trained in the driver process), buffer {args.buffer} per member, {args.threads} torch thread(s). Load "
              f"average before {before}, after {load_line()}.", "",
-             f"RSS of the training process after the {args.warmup:g}-minute warm-up: {base:.1f} MB, at most {peak:.1f} MB later "
-             f"({growth:+.1%}; target ≤ +{TOLERANCE:.0%}): **{'pass' if ok else 'FAIL'}**.", "",
-             "| minute | all processes, MB | training process, MB |", "|---|---|---|"]
-    lines += [f"| {m:.1f} | {d:.1f} | {w:.1f} |" for m, d, w in samples[::every]]
+             f"RSS of the training process once the warm-up ended (minute {start:.1f}: at least {args.warmup:g} minutes "
+             f"and a full buffer): {base:.1f} MB; at most {peak:.1f} MB after it ({growth:+.1%}; target ≤ "
+             f"+{TOLERANCE:.0%}): **{'pass' if ok else 'FAIL'}**.", "",
+             "| minute | env steps | all processes, MB | training process, MB |", "|---|---|---|---|"]
+    lines += [f"| {m:.1f} | {n} | {d:.1f} | {w:.1f} |" for m, n, d, w in samples[::every]]
     text = "\n".join(lines) + "\n"
     print(text)
     if not args.no_markdown:
