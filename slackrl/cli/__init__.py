@@ -149,8 +149,6 @@ def main(
 def guarded(fn: Callable[[], int | None]) -> None:
     """Run a command body, turning every error into a one-line message and its exit status (2 usage, 1 runtime;
     130 after Ctrl-C, 143 after SIGTERM, which stops it the same way)."""
-    from slackrl.store.source import DatabaseError  # every command body opens the store
-
     try:
         with sigterm_as_interrupt() as sigterm:
             code = fn()
@@ -158,14 +156,18 @@ def guarded(fn: Callable[[], int | None]) -> None:
             code = TERMINATED
     except SlackrlError as exc:
         fail(str(exc), exc.exit_code)
-    except DatabaseError as exc:  # anything the store did not anticipate: still one line, still non-zero
-        fail(f"database error: {exc}", RUNTIME_FAILURE)
     except OSError as exc:
         fail(f"{exc.strerror or exc}{': ' + str(exc.filename) if exc.filename else ''}", RUNTIME_FAILURE)
     except Terminated:
         fail("terminated (SIGTERM)", TERMINATED)
     except KeyboardInterrupt:
         fail("interrupted", INTERRUPTED)
+    except Exception as exc:
+        from slackrl.store.source import DatabaseError  # imported only now: a usage error need not load the store
+
+        if not isinstance(exc, DatabaseError):
+            raise
+        fail(f"database error: {exc}", RUNTIME_FAILURE)  # what the store did not anticipate: one line, non-zero
     if code:
         raise typer.Exit(code)
 
