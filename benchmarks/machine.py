@@ -58,3 +58,12 @@ def machine_line() -> str:
 
 def load_line() -> str:
     return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def publish(lines: list[str], markdown: Path | None) -> None:
+    """Print a benchmark's Markdown report and, unless ``markdown`` is None, append it to that file."""
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if markdown is not None:
+        with markdown.open("a", encoding="utf-8") as fh:
+            fh.write("\n" + text)

@@ -28,7 +28,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from machine import cpu_line, load_line
+from machine import cpu_line, load_line, publish
 
 REPO = Path(__file__).resolve().parents[1]
 TOLERANCE = 0.05
@@ -138,11 +138,7 @@ def main() -> None:
              f"+{TOLERANCE:.0%}): **{'pass' if ok else 'FAIL'}**.", "",
              "| minute | env steps | all processes, MB | training process, MB |", "|---|---|---|---|"]
     lines += [f"| {m:.1f} | {n} | {d:.1f} | {w:.1f} |" for m, n, d, w in samples[::every]]
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if not args.no_markdown:
-        with args.markdown.open("a", encoding="utf-8") as fh:
-            fh.write("\n" + text)
+    publish(lines, None if args.no_markdown else args.markdown)
 
 
 if __name__ == "__main__":

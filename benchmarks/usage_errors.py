@@ -16,7 +16,7 @@ import sys
 import time
 from pathlib import Path
 
-from machine import cpu_line, load_line
+from machine import cpu_line, load_line, publish
 
 REPO = Path(__file__).resolve().parents[1]
 SLACKRL = [sys.executable, "-m", "slackrl.cli"]
@@ -64,11 +64,7 @@ def main() -> None:
     for label, seconds, target, rc, first in rows:
         lines.append(f"| {label} | {seconds:.2f} s | < {target:g} s | {'yes' if seconds < target else 'no'} | {rc} | "
                      f"{first[:80].replace('|', '/')} |")
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if not args.no_markdown:
-        with args.markdown.open("a", encoding="utf-8") as fh:
-            fh.write("\n" + text)
+    publish(lines, None if args.no_markdown else args.markdown)
 
 
 if __name__ == "__main__":
