@@ -246,6 +246,10 @@ def train(
 
             for name in task:
                 check_task(name)
+        from slackrl.config import parse_set_option
+
+        for option in set_:  # a bad --set is a usage error before experiments.toml is read
+            parse_set_option(option)
         chosen = select_experiment(
             experiments_file(config), experiment, task, method, seed, steps, episodes, set_, preset.value if preset else None
         )
