@@ -20,14 +20,19 @@ def _assert_state(opt, p, theta, m, v, nu, t):
     assert st["step"].tolist() == [float(t)]
 
 
-def test_two_steps_on_a_2_vector_match_the_equations_worked_by_hand() -> None:
-    """eps = 0.1, lr = 0.1, β₁ = β₂ = β_ν = 0.9, k = 1; θ₀ = (1, −0.5), g₁ = (0.3, 0.1), g₂ = (−0.1, 0.2).
+@pytest.mark.parametrize("whole_tensor_step", [False, True], ids=["eager", "whole-tensor"])
+def test_two_steps_on_a_2_vector_match_the_equations_worked_by_hand(whole_tensor_step: bool) -> None:
+    """Both formulations: the eager block-wise step and the whole-tensor one that ``compile = "on"`` fuses.
+
+    eps = 0.1, lr = 0.1, β₁ = β₂ = β_ν = 0.9, k = 1; θ₀ = (1, −0.5), g₁ = (0.3, 0.1), g₂ = (−0.1, 0.2).
 
     The numbers were worked out from AdaTerm's update equations in 40-digit arithmetic, and the authors' public
     reference implementation (kbys-t/adaterm) computes the same to the last digit; tiny = 2⁻¹²⁶ bounds w_ν as there.
     """
     p = torch.tensor([[1.0, -0.5]], dtype=torch.float64, requires_grad=True)
     opt = AdaTerm([p], lr=0.1, eps=0.1)
+    if whole_tensor_step:
+        opt.use_whole_steps(opt.whole_steps())
     # step 1, from m = 0, v = ε² = 0.01, ν = k + ε = 1.1:
     #   s = (g − m)² = (0.09, 0.01); D = (0.09/0.01 + 0.01/0.01)/2 = 5
     #   w = 2.1/6.1 = 0.344262…; τ = w/w_max = 1.1/6.1 = 0.180327…; τ₁ = τ₂ = 0.0180327868852459
@@ -269,3 +274,28 @@ def test_outlier_in_critic_1_leaves_critic_2_as_if_alone() -> None:
         assert torch.equal(st_wild[key][:, 1:], st_lone[key]), key
     assert torch.equal(p_wild[1], p_calm[1]) and torch.equal(p_wild[0, 1], p_calm[0, 1])
     assert not torch.equal(p_wild[0, 0], p_calm[0, 0])
+
+
+def test_the_whole_tensor_step_is_the_eager_step_bit_for_bit_in_float32() -> None:
+    """The step ``compile = "on"`` fuses, run uncompiled, against the eager one: batched-layer (M, C, rows, cols),
+    per-member (M,) and short tensors, gradients with outliers every 9th step, 60 steps, every state tensor equal."""
+    def params() -> list[torch.Tensor]:
+        gen = torch.Generator().manual_seed(1)
+        shapes = [(3, 2, 17, 9), (3,), (3, 1, 1, 5)]
+        return [torch.randn(shape, generator=gen).requires_grad_() for shape in shapes]
+
+    eager_params, whole_params = params(), params()
+    eager, whole = AdaTerm(eager_params, lr=1e-3), AdaTerm(whole_params, lr=1e-3)
+    whole.use_whole_steps(whole.whole_steps())
+    gen = torch.Generator().manual_seed(2)
+    for step in range(60):
+        for p, q in zip(eager_params, whole_params):
+            p.grad = torch.randn(p.shape, generator=gen) * (30.0 if step % 9 == 0 else 1.0)
+            q.grad = p.grad.clone()
+        eager.step()
+        whole.step()
+    assert all(torch.equal(p, q) for p, q in zip(eager_params, whole_params))
+    for p, q in zip(eager_params, whole_params):
+        assert all(torch.equal(eager.state[p][key], whole.state[q][key]) for key in eager.state[p])
+    start = 1.0 + 1e-5  # ν's start, k + ε
+    assert float(eager.state[eager_params[0]]["dof"].max()) > start + 5e-7  # ν moved: its float64 chain was exercised

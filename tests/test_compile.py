@@ -1,6 +1,6 @@
 """The compiled update (``compile = "on"``) against the eager one, its graphs, its resume; what 'auto' resolves to.
 
-The compiled tests share one inductor cache (a module-scoped folder), so the paper preset's three graphs are built
+The compiled tests share one inductor cache (a module-scoped folder), so the paper preset's seven graphs are built
 once (about a minute on 2 cores) and loaded by the later tests. The eager update is the reference: the compiled
 one reorders float32 arithmetic (fused kernels), so after 200 updates its parameters agree within a tolerance, not
 bit for bit.
@@ -111,7 +111,7 @@ def test_compile_now_is_a_no_op_when_compile_is_off():
 
 # ----------------------------------------------------------------------------- the compiled update
 @pytest.mark.slow
-def test_the_compiled_update_is_three_graphs_without_breaks_or_recompiles(compile_cache):
+def test_the_compiled_update_is_seven_graphs_without_breaks_or_recompiles(compile_cache):
     import torch._dynamo.utils
 
     torch._dynamo.reset()
@@ -126,7 +126,9 @@ def test_the_compiled_update_is_three_graphs_without_breaks_or_recompiles(compil
     for i, batch in enumerate(batches):
         compiled.update(batch, active_at(i))
     assert dict(counters["graph_break"]) == {}
-    assert counters["stats"]["unique_graphs"] == 3  # critic loss, actor loss, temperature losses
+    # critic loss, actor loss, temperature losses; AdaTerm's step of the critics, the actor and the temperatures;
+    # CAT-soft's target update (the masked steps of active_at run eagerly)
+    assert counters["stats"]["unique_graphs"] == 7
     assert dict(counters["recompiles"]) == {}
 
 

@@ -2,8 +2,9 @@
 
 Compiled: the critic loss (with its no-gradient TD target), the actor loss and the temperature/Δ losses, each one
 graph, forward and backward (AOTAutograd), with the random draws made outside so each member's streams move as in
-the eager update. The optimiser steps and the target update stay eager (their per-member kernels, masks and
-version bumps are not traceable as they are). ``torch._dynamo`` is imported here, and only when something is compiled:
+the eager update. The optimisers' and the target rule's steady-state steps (every member active) are compiled too,
+from their whole-tensor formulations (AdaTerm's and AT-/CAT-soft's; Adam and Polyak averaging are one fused kernel
+each already); their masked steps stay eager. ``torch._dynamo`` is imported here, and only when something is compiled:
 it costs ~70 MB of resident memory per process.
 """
 
@@ -61,6 +62,15 @@ def compile_functions(functions: tuple[F, ...], device: torch.device) -> tuple[F
     torch._dynamo.reset()
     mode = compile_mode(device)
     return tuple(cast(F, torch.compile(fn, fullgraph=True, dynamic=False, mode=mode)) for fn in functions)
+
+
+def scratch_copy(t: torch.Tensor) -> torch.Tensor:
+    """A copy of ``t`` that a compiled function's guards cannot tell from it (same type, dtype, shape, strides and
+    ``requires_grad``): what a graph can be compiled on without touching the original."""
+    copy = t.detach().clone()
+    if isinstance(t, torch.nn.Parameter):
+        return torch.nn.Parameter(copy, requires_grad=t.requires_grad)
+    return copy.requires_grad_(t.requires_grad)
 
 
 def compile_mode(device: torch.device) -> str:

@@ -150,11 +150,23 @@ class Learner:
                 TwinCritic(M, obs_dim, act_dim, cfg.hidden, cfg.norm), TwinCritic(M, obs_dim, act_dim, cfg.hidden, cfg.norm))
 
     def _loss_functions(self) -> tuple[Callable[..., Any], ...]:
-        """The critic, actor and temperature loss functions of :meth:`update`: compiled when ``compile`` is on."""
-        functions = (self.critic_loss, self.actor_loss, self.temperature.losses)
+        """The critic, actor and temperature loss functions of :meth:`update`: compiled when ``compile`` is on, and
+        then the optimisers' and the target rule's steady-state steps too (their whole-tensor steps, where they
+        have one: AdaTerm's and the AT-/CAT-soft rule's; Adam is one fused kernel already)."""
+        losses = (self.critic_loss, self.actor_loss, self.temperature.losses)
         if self.compile == "off":
-            return functions
-        return compile_functions(functions, self.device)
+            return losses
+        optimizers = (self.critic_opt, self.actor_opt, self.temperature_opt)
+        steps = [opt.whole_steps() for opt in optimizers]
+        target_step = getattr(self.target_update, "whole_step", None)
+        targets = () if target_step is None else (target_step(),)
+        compiled = compile_functions((*losses, *(f for group in steps for f in group), *targets), self.device)
+        rest = list(compiled[len(losses):])
+        for opt, own in zip(optimizers, steps):
+            opt.use_whole_steps([rest.pop(0) for _ in own])
+        if targets:
+            self.target_update.use_whole_step(rest.pop(0))  # type: ignore[attr-defined]  # has whole_step, above
+        return compiled[: len(losses)]
 
     @property
     def action_width(self) -> int:
@@ -204,8 +216,9 @@ class Learner:
                            temp.delta, log_pi.detach().mean(-1))
 
     def compile_now(self, batch: Batch) -> None:
-        """Compile the update's loss functions (``compile`` on) on ``batch`` without changing anything: their
-        gradients are computed and dropped, no random stream moves, no optimiser steps. A no-op when off."""
+        """Compile the update (``compile`` on) on ``batch`` without changing anything: the loss functions' gradients
+        are computed and dropped, no random stream moves, and the optimisers' and target rule's compiled steps run
+        on copies. A no-op when off."""
         if self.compile == "off":
             return
         alpha = self.temperature.alpha()
@@ -218,6 +231,10 @@ class Learner:
         self._temperature_losses(batch.obs, log_pi.detach()).objective.sum().backward()
         for optimizer in (self.critic_opt, self.actor_opt, self.temperature_opt):
             optimizer.zero_grad(set_to_none=True)
+            optimizer.rehearse_whole_steps()
+        rehearse = getattr(self.target_update, "rehearse_whole_step", None)
+        if rehearse is not None:
+            rehearse()
 
     def _update_draws(self, active: np.ndarray, batch: int) -> tuple[torch.Tensor, ...]:
         """The update's random numbers, in the order the update consumes them from each member's update stream:

@@ -14,12 +14,16 @@ from __future__ import annotations
 import bisect
 import math
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable, NamedTuple
+from typing import TYPE_CHECKING, Any, Callable, Iterable, NamedTuple
 
 import torch
 
+from slackrl.algo.compiled import scratch_copy
 from slackrl.algo.optim.base import BatchedOptimizer
 from slackrl.algo.optim.flat import Block, FlatLayout
+
+if TYPE_CHECKING:
+    from slackrl.algo.optim.whole_step import WholeStep
 
 # The reference implementation clamps w at float32's smallest normal number before taking its log, so
 # w_ν = w - ln w is bounded above by tiny - ln(tiny) ≈ 87.34; that bound normalises the DoF update rate.
@@ -99,6 +103,29 @@ class AdaTerm(BatchedOptimizer):
             raise ValueError(f"invalid beta_dof: {beta_dof}")
         super().__init__(params, dict(lr=lr, betas=betas, eps=eps, k_dof=k_dof, beta_dof=beta_dof))
         self._flat: dict[int, _FlatState] = {}
+        self._whole: list[WholeStep] = []
+
+    def whole_steps(self) -> list[WholeStep]:
+        """The unmasked step of each parameter group on whole tensors (:mod:`~slackrl.algo.optim.whole_step`)."""
+        from slackrl.algo.optim.whole_step import whole_tensor_step  # it builds on this module's functions
+
+        return [whole_tensor_step(FlatLayout(g["params"]), g["lr"], g["betas"], g["eps"], g["k_dof"], g["beta_dof"])
+                for g in self.param_groups]
+
+    def use_whole_steps(self, steps: list[WholeStep]) -> None:
+        if len(steps) != len(self.param_groups):
+            raise ValueError(f"expected one whole-tensor step per parameter group ({len(self.param_groups)})")
+        self._whole = list(steps)
+
+    @torch.no_grad()
+    def rehearse_whole_steps(self) -> None:
+        """Run each whole-tensor step once on copies of the parameters and the state (zero gradients): compiles it,
+        when it is compiled, and changes nothing."""
+        for index, (step, group) in enumerate(zip(self._whole, self.param_groups)):
+            state = self._flat_state(index)
+            params = [scratch_copy(p) for p in group["params"]]
+            step(params, [torch.zeros_like(p) for p in params], scratch_copy(state.m), scratch_copy(state.v),
+                 scratch_copy(state.nu), state.steps.clone())
 
     def init_state(self, p: torch.Tensor) -> None:
         """Fresh state of every parameter of ``p``'s group (it is one flat vector): m = 0, v = ε², ν = k + ε, t = 0."""
@@ -155,6 +182,10 @@ class AdaTerm(BatchedOptimizer):
             state = self._flat_state(index)
             layout, nu, steps = state.layout, state.nu, state.steps
             has_grad = None if all(g is not None for g in grads) else torch.tensor([g is not None for g in grads])
+            if self._whole and active is None and has_grad is None:  # the steady state, fused
+                self._whole[index](params, grads, state.m, state.v, nu, steps)
+                state.set_steps(steps + 1.0, uniform_kept=True)
+                continue
             mask = layout.slice_mask(active, has_grad)
             grad_blocks = state.grad_blocks(grads)
 

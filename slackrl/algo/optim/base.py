@@ -11,7 +11,7 @@ every piece of state with that same leading axis, step counts included, so that
 from __future__ import annotations
 
 from collections import defaultdict
-from typing import Any, Iterable
+from typing import Any, Callable, Iterable
 
 import numpy as np
 import torch
@@ -79,6 +79,19 @@ class BatchedOptimizer:
     def step(self, active: torch.Tensor | None = None) -> None:
         """One update of the members where ``active`` is True (all members when None): each optimiser's own."""
         raise NotImplementedError
+
+    def whole_steps(self) -> list[Callable[..., None]]:
+        """The optimiser's steady-state step per parameter group as a function of whole tensors, for
+        ``torch.compile`` to fuse (see :meth:`use_whole_steps`); empty where eager is already one fused kernel."""
+        return []
+
+    def use_whole_steps(self, steps: list[Callable[..., None]]) -> None:
+        """Run ``steps`` (:meth:`whole_steps`, compiled) for the steady state from now on."""
+        if steps:
+            raise ValueError(f"{type(self).__name__} has no whole-tensor step")
+
+    def rehearse_whole_steps(self) -> None:
+        """Run the whole-tensor steps in use once on copies (compiling them), changing nothing; none here."""
 
     def dof_statistics(self) -> list[torch.Tensor]:
         """The degrees of freedom ν of each parameter tensor, (M,) or (M, C); empty for an optimiser without ν and

@@ -13,12 +13,14 @@ before quoting them as the paper's.
 
 from __future__ import annotations
 
+import functools
 import math
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import torch
 
+from slackrl.algo.compiled import scratch_copy
 from slackrl.algo.optim.adaterm import dof_step, robust_weight
 from slackrl.algo.optim.base import member_medians, stat_mean, stat_shape
 from slackrl.algo.targets import load_statistics
@@ -117,6 +119,7 @@ class ATSoftTarget:
         self._slices = [(a, b, shape, t.dim()) for a, b, shape, t in zip(offsets, offsets[1:], shapes, self.target)]
         self.dof = [self._flat_dof[a:b].view(shape) for a, b, shape, _ in self._slices]
         members = torch.arange(ref.shape[0], device=ref.device)
+        self._whole: Callable[..., None] | None = None
         self._member_of = torch.cat([members.view(-1, *([1] * (len(s) - 1))).expand(s).reshape(-1) for s in shapes])
 
     def _views(self, flat: torch.Tensor) -> list[torch.Tensor]:
@@ -126,11 +129,33 @@ class ATSoftTarget:
     @torch.no_grad()
     def update(self, active: torch.Tensor | None = None) -> None:
         """One update of every target (and, with consolidation, online) tensor for the members where ``active``."""
-        diff = torch._foreach_sub(self.online, self.target)
-        sq = torch._foreach_mul(diff, diff)
         on = None if active is None else torch.as_tensor(active, device=self._flat_dof.device)[self._member_of]
-        dist = torch.cat([stat_mean(r).reshape(-1) for r in torch._foreach_div(sq, self.sigma2)])
-        nu = self._flat_dof
+        if on is None and self._whole is not None:  # the steady state, fused
+            self._whole(self.online, self.target, self.sigma2, self._flat_dof)
+            return
+        self._step(self.online, self.target, self.sigma2, self._flat_dof, on)
+
+    def whole_step(self) -> Callable[..., None]:
+        """The unmasked update as a function of whole tensors (online, target, σ², ν), for ``torch.compile``."""
+        return functools.partial(self._step, on=None)
+
+    def use_whole_step(self, step: Callable[..., None]) -> None:
+        """Run ``step`` (:meth:`whole_step`, compiled) whenever every member updates."""
+        self._whole = step
+
+    @torch.no_grad()
+    def rehearse_whole_step(self) -> None:
+        """Run the whole-tensor step in use (if any) once on copies of its tensors: compiles it, changes nothing."""
+        if self._whole is not None:
+            self._whole(*([scratch_copy(t) for t in tensors] for tensors in (self.online, self.target, self.sigma2)),
+                        scratch_copy(self._flat_dof))
+
+    def _step(self, online: list[torch.Tensor], target: list[torch.Tensor], sigma2: list[torch.Tensor],
+              nu: torch.Tensor, on: torch.Tensor | None) -> None:
+        """The update of the class docstring on all tensors at once; ``on``: per slice, whether its member moves."""
+        diff = torch._foreach_sub(online, target)
+        sq = torch._foreach_mul(diff, diff)
+        dist = torch.cat([stat_mean(r).reshape(-1) for r in torch._foreach_div(sq, sigma2)])
         w, w_max = robust_weight(nu, dist.to(nu.dtype))  # per slice, in ν's float64
         kappa = w / w_max
         new_nu = dof_step(nu, w, w_max, self.k_dof, self.eps, self.beta_dof)
@@ -143,18 +168,18 @@ class ATSoftTarget:
         rates = self._views(rate)
 
         # σ² ← σ² + τκ (s + max(ε², (s − D σ²)/ν) − σ²), with the previous D and ν
-        spread = torch._foreach_addcmul(sq, self.sigma2, self._views(dist), value=-1.0)
+        spread = torch._foreach_addcmul(sq, sigma2, self._views(dist), value=-1.0)
         torch._foreach_div_(spread, self._views(nu_now))
         torch._foreach_clamp_min_(spread, self.eps**2)
         torch._foreach_add_(spread, sq)
-        torch._foreach_sub_(spread, self.sigma2)
-        torch._foreach_addcmul_(self.sigma2, spread, rates)
-        torch._foreach_addcmul_(self.target, diff, rates)  # θ̄ ← θ̄ + τκΔ
+        torch._foreach_sub_(spread, sigma2)
+        torch._foreach_addcmul_(sigma2, spread, rates)
+        torch._foreach_addcmul_(target, diff, rates)  # θ̄ ← θ̄ + τκΔ
         if self.consolidation > 0.0:
             pull = self.consolidation * self.tau * (1.0 - kappa)
             if on is not None:
                 pull = torch.where(on, pull, torch.zeros((), dtype=pull.dtype, device=pull.device))
-            torch._foreach_addcmul_(self.online, diff, self._views(pull), value=-1.0)  # θ ← θ − λτ(1 − κ)Δ
+            torch._foreach_addcmul_(online, diff, self._views(pull), value=-1.0)  # θ ← θ − λτ(1 − κ)Δ
         nu.copy_(new_nu)
 
     def degrees_of_freedom(self) -> np.ndarray:
