@@ -59,7 +59,7 @@ bench-gpu: install ## on a CUDA machine (under 8 min): a 2-member Hopper train/e
 bench-precision: install ## bf16 against fp32 learning on the 'precision' experiment (~35 min on 2 cores; appends to BENCHMARKS.md)
 	$(BIN)/python benchmarks/precision.py
 
-bench-impedance: install ## the variable-impedance learning check: trains impedance-small (about 30 min on 2 cores at task revision 2), Table I beside the paper's (appends to docs/impedance.md)
+bench-impedance: install ## the variable-impedance learning check: trains impedance-small (about 60 min of training and 20 of tests on 2 cores at task revision 2), Table I beside the paper's (appends to docs/impedance.md)
 	$(BIN)/python benchmarks/impedance.py --experiment impedance-small --group-size 3
 
 clean-results: ## delete everything under results/ (the database, policies, checkpoints, reports)
