@@ -30,13 +30,21 @@ def train_and_test(task: str, steps: int, config, tmp_path) -> dict[str, float]:
     return out
 
 
+COMPILED = pytest.mark.long
+"""The same learning runs with compile = "on" (the update under torch.compile), at the same thresholds: minutes each
+with their compiling, so `make test-long` runs them."""
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("preset", ["sb3", pytest.param("paper", marks=pytest.mark.long)])
-def test_both_methods_learn_pendulum_within_6000_steps(tmp_path, preset):
+@pytest.mark.parametrize(("preset", "compile"), [
+    ("sb3", "off"), pytest.param("paper", "off", marks=pytest.mark.long),
+    pytest.param("sb3", "on", marks=COMPILED), pytest.param("paper", "on", marks=COMPILED)])
+def test_both_methods_learn_pendulum_within_6000_steps(tmp_path, preset, compile):
     """sb3: the common SAC; paper: AdaTerm, RMSNorm, squareplus, CAT-soft and L2C2 learn too (about 4 minutes on 2
     cores, so it is marked long: `make test-long`; `make reproduce` trains the paper preset as well)."""
-    returns = train_and_test("Pendulum-v1", 6000, build_config(preset, {"checkpoint_every": 0}), tmp_path)
-    print(f"{preset} preset deterministic mean returns:", returns)
+    config = build_config(preset, {"checkpoint_every": 0, "compile": compile})
+    returns = train_and_test("Pendulum-v1", 6000, config, tmp_path)
+    print(f"{preset} preset, compile {compile}, deterministic mean returns:", returns)
     assert returns["sac"] > -400, returns
     assert returns["slack"] > -400, returns
 
@@ -49,9 +57,10 @@ both methods on one loaded core). Mean deterministic returns over 10 test episod
 
 
 @pytest.mark.slow
-def test_both_methods_learn_cartpole_within_4000_steps(tmp_path, one_torch_thread):
+@pytest.mark.parametrize("compile", ["off", pytest.param("on", marks=COMPILED)])
+def test_both_methods_learn_cartpole_within_4000_steps(tmp_path, one_torch_thread, compile):
     """Discrete actions: SAC-Discrete's exact expectations and the slack on them learn CartPole-v1 (500 is perfect)."""
-    returns = train_and_test("CartPole-v1", 4000, build_config("sb3", CARTPOLE), tmp_path)
+    returns = train_and_test("CartPole-v1", 4000, build_config("sb3", {**CARTPOLE, "compile": compile}), tmp_path)
     print("CartPole-v1 deterministic mean returns:", returns)
     assert returns["sac"] >= 150, returns
     assert returns["slack"] >= 150, returns
