@@ -36,7 +36,7 @@ lint: install ## ruff (lint and import order) and mypy (strict on algo/, store/,
 test: lint ## lint, then run the test suite (without the learning runs marked long: make test-long)
 	$(BIN)/python -m pytest -q -m "not long"
 
-test-long: install ## the learning runs of several minutes each (the paper preset learns Pendulum; ~5 min on 2 cores)
+test-long: install ## the learning runs of several minutes each: the paper preset learns Pendulum, and the learning tests again with compile = on
 	$(BIN)/python -m pytest -q -m long
 
 test-fast: install ## the suite without the tests marked slow (under 2 minutes on 2 cores)
