@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from slackrl.algo.buffer import ReplayBuffer
+from slackrl.algo.buffer import Batch, ReplayBuffer
 from slackrl.algo.discrete import DiscreteLearner
 from slackrl.algo.learner import Learner
 from slackrl.config import Budget, TrainConfig
@@ -153,8 +153,10 @@ class GroupTrainer:
             except SlackrlError as exc:  # a corrupt checkpoint fails that member only
                 self._fail(j, str(exc))
         if self.active.any():  # compiling now, while the display says so (the 'started' records name compile)
-            self.learner.compile_now(self.buffer.sample(self.cfg.batch_size, self.learner.replay_rngs,
-                                                        np.zeros(self.M, dtype=bool)))
+            shaped = self.buffer.sample(self.cfg.batch_size, self.learner.replay_rngs, np.zeros(self.M, dtype=bool))
+            # zeros of the batch's shapes: the rows it read may never have been written (the buffer is allocated
+            # uninitialised), and a discrete learner's stored actions index its Q-values
+            self.learner.compile_now(Batch(*(torch.zeros_like(t) for t in shaped)))
 
     # ----------------------------------------------------------------- setup
     def _start_member(self, j: int, member: MemberSpec) -> None:
