@@ -11,6 +11,12 @@ reach.
 
     python benchmarks/compiled_update.py --preset paper --members 1
     python benchmarks/compiled_update.py --preset paper --members 6 --pairs 6
+    python benchmarks/compiled_update.py --preset paper --members 6 --kernels 12       # where the compiled time goes
+    python benchmarks/compiled_update.py --members 6 --inductor cpp_wrapper=true       # an inductor option tried
+
+``--inductor KEY=VALUE`` (repeatable) sets ``torch._inductor.config.KEY`` before anything compiles, so one run
+measures one option against eager; ``--kernels N`` lists the compiled update's N costliest operators and kernels
+(self time per update; inductor's kernels by name).
 """
 
 from __future__ import annotations
@@ -76,6 +82,47 @@ def matmul_ms(learner: Learner, batch: Batch, updates: int) -> tuple[float, floa
     return matmul / updates / 1000, total / updates / 1000
 
 
+def top_operators(learner: Learner, batch: Batch, updates: int, count: int) -> list[str]:
+    """Markdown rows of the ``count`` operators and kernels with the most self CPU time per update."""
+    from torch.profiler import ProfilerActivity, profile
+
+    active = np.ones(learner.members, dtype=bool)
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(updates):
+            learner.update(batch, active)
+    events = sorted(prof.key_averages(), key=lambda e: -e.self_cpu_time_total)[:count]
+    return ["| ms per update | calls per update | operator or kernel |", "|---|---|---|",
+            *(f"| {e.self_cpu_time_total / updates / 1000:.2f} | {e.count / updates:g} | `{e.key[:100]}` |"
+              for e in events)]
+
+
+def set_inductor_options(options: list[str]) -> dict[str, object]:
+    """``KEY=VALUE`` strings into ``torch._inductor.config`` (dotted keys reach its sub-configs; values are read as
+    JSON, else kept as text); a key inductor does not have is an error."""
+    import json
+
+    import torch._inductor.config as inductor_config
+
+    applied: dict[str, object] = {}
+    for option in options:
+        key, sep, raw = option.partition("=")
+        if not sep:
+            raise SystemExit(f"--inductor {option!r}: expected KEY=VALUE")
+        *path, name = key.split(".")
+        owner: object = inductor_config
+        for part in path:
+            owner = getattr(owner, part, None)
+        if owner is None or not hasattr(owner, name):
+            raise SystemExit(f"--inductor {option!r}: torch._inductor.config has no {key!r}")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        setattr(owner, name, value)
+        applied[key] = value
+    return applied
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--preset", choices=("paper", "sb3"), default="paper")
@@ -83,10 +130,18 @@ def main() -> None:
     p.add_argument("--pairs", type=int, default=8, help="eager/compiled block pairs (default 8)")
     p.add_argument("--block", type=int, default=10, help="updates per block (default 10)")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--inductor", action="append", default=[], metavar="KEY=VALUE",
+                   help="set torch._inductor.config.KEY before compiling (repeatable)")
+    p.add_argument("--kernels", type=int, default=0, metavar="N", help="list the compiled update's N costliest kernels")
     p.add_argument("--markdown", type=Path, default=REPO / "BENCHMARKS.md")
     p.add_argument("--no-markdown", action="store_true")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
+    options = set_inductor_options(args.inductor)
+    if args.kernels:
+        import torch._inductor.config as inductor_config
+
+        inductor_config.cpp.enable_kernel_profile = True  # inductor's kernels by name in the profile
     before = load_line()
     batch = constant_batch(args.members)
     eager, compiled = learner(args.preset, args.members, "off"), learner(args.preset, args.members, "on")
@@ -106,15 +161,19 @@ def main() -> None:
     share = in_matmuls / profiled
     bound = eager_ms / (compiled_ms * share)
     stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    command = " ".join(["--preset", args.preset, "--members", str(args.members), "--pairs", str(args.pairs),
+                        *(f"--inductor {o}" for o in args.inductor)])
     lines = [f"## {stamp} — the compiled update against the eager one, {args.preset} preset, M = {args.members}, "
              f"{cpu_line()}", "",
-             f"`python benchmarks/compiled_update.py --preset {args.preset} --members {args.members} --pairs "
-             f"{args.pairs}`: Hopper's shapes, 256-256, batch 256, {args.threads} torch thread(s), {args.pairs} "
+             f"`python benchmarks/compiled_update.py {command}`: Hopper's shapes, 256-256, batch 256, {args.threads} torch thread(s), {args.pairs} "
              f"alternating pairs of {args.block}-update blocks. {machine_line()}. Load average before {before}, "
-             f"after {load_line()}.", "",
+             f"after {load_line()}." + (f" Inductor options: {options}." if options else ""), "",
              "| eager ms | compiled ms | eager / compiled | compiled: share in matmuls | bound (eager / compiled matmul "
              "time) | compile_now |", "|---|---|---|---|---|---|",
              f"| {eager_ms:.1f} | {compiled_ms:.1f} | {ratio:.2f}× | {share:.0%} | {bound:.2f}× | {compile_s:.0f} s |"]
+    if args.kernels:
+        lines += ["", f"The compiled update's {args.kernels} costliest operators and kernels (self time):", "",
+                  *top_operators(compiled, batch, args.block, args.kernels)]
     publish(lines, None if args.no_markdown else args.markdown)
 
 

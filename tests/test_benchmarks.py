@@ -161,3 +161,20 @@ def test_the_report_says_whether_compile_auto_picked_the_faster_of_each_pair():
 def test_a_compiled_process_may_hold_more_memory_above_its_buffers():
     assert throughput_py.headroom({"compile": "on"}) == 550 * throughput_py.MB
     assert throughput_py.headroom({"compile": "off"}) == throughput_py.headroom({}) == 400 * throughput_py.MB
+
+
+def test_an_inductor_option_is_set_from_its_text_and_an_unknown_one_is_refused():
+    import torch._inductor.config as inductor_config
+    from compiled_update import set_inductor_options
+
+    saved = (inductor_config.cpp_wrapper, inductor_config.cpp.simdlen)
+    try:
+        applied = set_inductor_options(["cpp_wrapper=true", "cpp.simdlen=256"])
+        assert applied == {"cpp_wrapper": True, "cpp.simdlen": 256}
+        assert inductor_config.cpp_wrapper is True and inductor_config.cpp.simdlen == 256
+    finally:
+        inductor_config.cpp_wrapper, inductor_config.cpp.simdlen = saved
+    with pytest.raises(SystemExit, match="has no 'cpp.no_such_option'"):
+        set_inductor_options(["cpp.no_such_option=1"])
+    with pytest.raises(SystemExit, match="expected KEY=VALUE"):
+        set_inductor_options(["cpp_wrapper"])
