@@ -49,7 +49,7 @@ reproduce: install ## train, test and report 'paper-tiny' (about 90 min on 2 cor
 	$(BIN)/slackrl report --experiment paper-tiny --db $(REPRO_DB)
 	$(BIN)/slackrl reproduce --db $(REPRO_DB) --experiment paper-tiny --out REPRODUCTION.md --docs docs
 
-bench: install ## throughput benchmark against Stable-Baselines3, 3 rounds (~20 min on 2 cores, ~41 with --isa avx2; appends to BENCHMARKS.md); options in BENCH_ARGS, e.g. BENCH_ARGS="--isa avx2"
+bench: install ## throughput benchmark against Stable-Baselines3, 3 rounds (about 60-70 min on 2 cores with the compiled and busy cases, twice that with --isa avx2; appends to BENCHMARKS.md); options in BENCH_ARGS, e.g. BENCH_ARGS="--isa avx2"
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[bench]"
 	$(BIN)/python benchmarks/throughput.py $(BENCH_ARGS)
 
