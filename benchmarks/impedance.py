@@ -61,14 +61,18 @@ def best_constant_return(tests) -> float:
 
 def vanilla_check(table, best_constant: float) -> tuple[bool, str]:
     """Whether SAC and the proposal both reach the best constant impedance's mean return in the Vanilla test, and
-    the numbers."""
+    the numbers, with the share of the distance from Fixed to the best constant each method covers."""
     vanilla = table[table["test"] == "vanilla"].set_index("method")["episode_return_mean"]
     missing = [m for m in ("fixed", "sac", "slack") if m not in vanilla]
     if missing:
         return False, f"no Vanilla tests of {', '.join(missing)}"
     ok = bool(vanilla["sac"] >= best_constant and vanilla["slack"] >= best_constant)
+    gap = best_constant - vanilla["fixed"]
+    closed = ", ".join(f"{name} {(vanilla[m] - vanilla['fixed']) / gap:.0%}" for m, name in (("sac", "SAC"),
+                                                                                          ("slack", "Proposal")))
     return ok, (f"Vanilla return: best constant impedance {best_constant:.2f}, Fixed {vanilla['fixed']:.2f}, SAC"
-                f" {vanilla['sac']:.2f}, Proposal {vanilla['slack']:.2f}")
+                f" {vanilla['sac']:.2f}, Proposal {vanilla['slack']:.2f}; of the gap from Fixed to the best constant"
+                f" they close {closed}")
 
 
 def curves(episodes, every: int = 5) -> str:

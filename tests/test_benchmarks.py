@@ -178,3 +178,19 @@ def test_an_inductor_option_is_set_from_its_text_and_an_unknown_one_is_refused()
         set_inductor_options(["cpp.no_such_option=1"])
     with pytest.raises(SystemExit, match="expected KEY=VALUE"):
         set_inductor_options(["cpp_wrapper"])
+
+
+def test_the_impedance_check_needs_both_methods_at_the_best_constant_and_says_how_far_each_got():
+    import pandas as pd
+    from impedance import vanilla_check
+
+    def table(sac: float, slack: float) -> pd.DataFrame:
+        return pd.DataFrame({"test": ["vanilla"] * 3 + ["weight"], "method": ["fixed", "sac", "slack", "sac"],
+                             "episode_return_mean": [-54.10, sac, slack, 99.0]})
+
+    ok, text = vanilla_check(table(18.00, 27.33), 46.99)  # the 60-episode run: (18 + 54.1) / (46.99 + 54.1) = 71 %
+    assert not ok and "SAC 71%" in text and "Proposal 81%" in text
+    assert vanilla_check(table(47.0, 50.0), 46.99)[0]
+    assert not vanilla_check(table(47.0, 46.0), 46.99)[0]
+    ok, text = vanilla_check(table(47.0, 50.0).iloc[[0, 1]], 46.99)
+    assert not ok and text == "no Vanilla tests of slack"
