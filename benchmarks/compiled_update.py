@@ -68,32 +68,30 @@ def block_ms(learner: Learner, batch: Batch, updates: int) -> float:
     return (time.perf_counter() - start) / updates * 1000
 
 
-def matmul_ms(learner: Learner, batch: Batch, updates: int) -> tuple[float, float]:
-    """(ms per update in matmuls, ms per update in all) from the profiler's self CPU times."""
+def profiled_update(learner: Learner, batch: Batch, updates: int) -> list:
+    """The profiler's per-operator averages over ``updates`` updates of ``learner`` (every member active)."""
     from torch.profiler import ProfilerActivity, profile
 
     active = np.ones(learner.members, dtype=bool)
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         for _ in range(updates):
             learner.update(batch, active)
-    events = prof.key_averages()
+    return list(prof.key_averages())
+
+
+def matmul_ms(events: list, updates: int) -> tuple[float, float]:
+    """(ms per update in matmuls, ms per update in all) from the profiler's self CPU times."""
     total = sum(e.self_cpu_time_total for e in events)
     matmul = sum(e.self_cpu_time_total for e in events if e.key in MATMULS)
     return matmul / updates / 1000, total / updates / 1000
 
 
-def top_operators(learner: Learner, batch: Batch, updates: int, count: int) -> list[str]:
+def top_operators(events: list, updates: int, count: int) -> list[str]:
     """Markdown rows of the ``count`` operators and kernels with the most self CPU time per update."""
-    from torch.profiler import ProfilerActivity, profile
-
-    active = np.ones(learner.members, dtype=bool)
-    with profile(activities=[ProfilerActivity.CPU]) as prof:
-        for _ in range(updates):
-            learner.update(batch, active)
-    events = sorted(prof.key_averages(), key=lambda e: -e.self_cpu_time_total)[:count]
+    top = sorted(events, key=lambda e: -e.self_cpu_time_total)[:count]
     return ["| ms per update | calls per update | operator or kernel |", "|---|---|---|",
             *(f"| {e.self_cpu_time_total / updates / 1000:.2f} | {e.count / updates:g} | `{e.key[:100]}` |"
-              for e in events)]
+              for e in top)]
 
 
 def set_inductor_options(options: list[str]) -> dict[str, object]:
@@ -157,7 +155,8 @@ def main() -> None:
             times[name].append(block_ms(one, batch, args.block))
     ratio = statistics.median(e / c for e, c in zip(times["eager"], times["compiled"]))
     eager_ms, compiled_ms = statistics.median(times["eager"]), statistics.median(times["compiled"])
-    in_matmuls, profiled = matmul_ms(compiled, batch, args.block)
+    events = profiled_update(compiled, batch, args.block)
+    in_matmuls, profiled = matmul_ms(events, args.block)
     share = in_matmuls / profiled
     bound = eager_ms / (compiled_ms * share)
     stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
@@ -173,7 +172,7 @@ def main() -> None:
              f"| {eager_ms:.1f} | {compiled_ms:.1f} | {ratio:.2f}× | {share:.0%} | {bound:.2f}× | {compile_s:.0f} s |"]
     if args.kernels:
         lines += ["", f"The compiled update's {args.kernels} costliest operators and kernels (self time):", "",
-                  *top_operators(compiled, batch, args.block, args.kernels)]
+                  *top_operators(events, args.block, args.kernels)]
     publish(lines, None if args.no_markdown else args.markdown)
 
 
