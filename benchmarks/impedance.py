@@ -113,34 +113,88 @@ class EffortsWithoutPayload:
         return getattr(self.act, name)
 
 
-def weight_diagnosis(runs, episodes: int) -> str:
-    """Why trained policies fail the Weight test: per method, the mean return and exceedance over seeds × episodes
-    in Vanilla, in Weight, and in Weight with the payload's torque taken out of the efforts the policy observes (the
-    same trajectories each). If the last is close to Vanilla, the policy fails on inputs it never saw, not on the
-    payload's physics."""
+class GainsHeld:
+    """A policy under test whose k_p (or k_d) actions are replaced by those that move that gain towards a fixed
+    value, the best constant's, on every axis; the other gain stays the policy's own. Run in Vanilla beside the
+    policy itself, it splits the return the policy lacks into what its stiffness and what its damping schedule
+    cost. Its log-likelihoods come from the wrapped policy."""
+
+    def __init__(self, act, k_p: float | None = None, k_d: float | None = None) -> None:
+        self.act, self.k_p, self.k_d = act, k_p, k_d
+
+    def __call__(self, obs):
+        import numpy as np
+
+        from slackrl.tasks.schedules import action_towards
+
+        action = np.array(self.act(obs), dtype=np.float64)
+        towards = action_towards(obs, self.k_p or 0.0, self.k_d or 0.0)
+        if self.k_p is not None:
+            action[:3] = towards[:3]
+        if self.k_d is not None:
+            action[3:] = towards[3:]
+        return action
+
+    def __getattr__(self, name: str):
+        return getattr(self.act, name)
+
+
+def damping(result) -> tuple[float, float]:
+    """A traced test episode's mean k_d over the three axes and steps, and the % of axis-steps it spent within one
+    step of a bound (below 5 % or above 95 % of its maximum)."""
+    import numpy as np
+
+    from slackrl.tasks.impedance import KD_MAX, STEP_FRACTION
+
+    k_d = np.array([result.trace[f"k_d_{axis}"] for axis in "xyz"])
+    near = STEP_FRACTION * KD_MAX
+    return float(k_d.mean()), float(100 * ((k_d < near) | (k_d > KD_MAX - near)).mean())
+
+
+def variants_table(runs, episodes: int, variants) -> str:
+    """Per method, the mean (SD) over seeds × episodes of return, exceedance and effort of each variant of the
+    trained policies, with their damping (:func:`damping`); ``variants(act)`` maps a variant's name to its (act, test
+    kind, env kwargs), and every variant of a run meets the same trajectories."""
     import numpy as np
 
     from slackrl.evaluation.episodes import evaluate_act, policy_act
     from slackrl.train.policy import load_policy
 
-    payload = {"payload_mass": 0.5}
-    rows: dict[str, dict[str, list[tuple[float, float]]]] = {}
+    rows: dict[str, dict[str, list[tuple[float, ...]]]] = {}
     for run in runs[(runs["status"] == "finished") & runs["method"].isin(("sac", "slack"))].itertuples():
         policy = load_policy(run.policy_path)
-        plain = policy_act(policy)
-        cases = {"Vanilla": (plain, "vanilla", {}), "Weight": (plain, "weight", payload),
-                 "Weight, efforts without the payload's torque": (EffortsWithoutPayload(plain, 0.5), "weight", payload)}
-        for name, (act, kind, kwargs) in cases.items():
-            results = evaluate_act(act, policy.task, int(run.seed), episodes, kind, env_kwargs=kwargs)
+        for name, (act, kind, kwargs) in variants(policy_act(policy)).items():
+            results = evaluate_act(act, policy.task, int(run.seed), episodes, kind, env_kwargs=kwargs, traced=episodes)
             rows.setdefault(run.method, {}).setdefault(name, []).extend(
-                (r.episode_return, r.metrics["exceedance"]) for r in results)
-    lines = ["| Method | Test | Return [-] | Threshold exceedance [%] |", "|---|---|---|---|"]
+                (r.episode_return, r.metrics["exceedance"], r.metrics["effort"], *damping(r)) for r in results)
+    lines = ["| Method | Test | Return [-] | Threshold exceedance [%] | Exerted effort [Nm] | k_d [N s/m] |"
+             " k_d within a step of a bound [%] |", "|---|---|---|---|---|---|---|"]
     for method, cases in rows.items():
         for name, values in cases.items():
-            ret, exc = np.asarray(values).T
-            lines.append(f"| {'SAC' if method == 'sac' else 'Proposal'} | {name} | {ret.mean():.2f} ({ret.std():.2f}) |"
-                         f" {exc.mean():.2f} ({exc.std():.2f}) |")
+            cells = " | ".join(f"{col.mean():.2f} ({col.std():.2f})" for col in np.asarray(values).T)
+            lines.append(f"| {'SAC' if method == 'sac' else 'Proposal'} | {name} | {cells} |")
     return "\n".join(lines) + "\n"
+
+
+def weight_diagnosis(runs, episodes: int) -> str:
+    """Why trained policies fail the Weight test: Vanilla, Weight, and Weight with the payload's torque taken out of
+    the efforts the policy observes. If the last is close to Vanilla, the policy fails on inputs it never saw, not
+    on the payload's physics."""
+    payload = {"payload_mass": 0.5}
+    return variants_table(runs, episodes, lambda plain: {
+        "Vanilla": (plain, "vanilla", {}), "Weight": (plain, "weight", payload),
+        "Weight, efforts without the payload's torque": (EffortsWithoutPayload(plain, 0.5), "weight", payload)})
+
+
+def gains_diagnosis(runs, episodes: int) -> str:
+    """Where the trained policies lose Vanilla return against the best constant: the policy itself, then with its
+    damping held at the best constant's k_d, then with its stiffness held at the best constant's k_p."""
+    from slackrl.tasks.schedules import BEST_CONSTANT as best
+
+    return variants_table(runs, episodes, lambda plain: {
+        "Vanilla, the policy's own gains": (plain, "vanilla", {}),
+        f"Vanilla, its k_p with k_d held at {best.k_d:g}": (GainsHeld(plain, k_d=best.k_d), "vanilla", {}),
+        f"Vanilla, its k_d with k_p held at {best.k_p:g}": (GainsHeld(plain, k_p=best.k_p), "vanilla", {})})
 
 
 def cpu_name() -> str:
@@ -154,7 +208,7 @@ def cpu_name() -> str:
 
 
 def section(experiment: str, command: str, budget: str, ours: str, verdict: str, ok: bool, curve: str,
-            weight: str) -> str:
+            gains: str, weight: str) -> str:
     stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     try:
         rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True,
@@ -180,6 +234,12 @@ def section(experiment: str, command: str, budget: str, ours: str, verdict: str,
         "Training curves (mean over seeds; the paper's Table I has SAC's test ln π at 6.16, its constraint binding):",
         "",
         curve.rstrip(),
+        "",
+        "Where the Vanilla return is lost (the same trajectories; mean (SD) over seeds × test episodes): the trained"
+        " policies with one of their two gains replaced by the best constant's, moved there as fast as the action"
+        " allows:",
+        "",
+        gains.rstrip(),
         "",
         "The Weight test, diagnosed (the same trajectories; mean (SD) over seeds × test episodes): the trained policies"
         " again, observing the efforts less the payload's gravity torque J(q)ᵀ(−m g):",
@@ -220,23 +280,24 @@ def main(argv: list[str] | None = None) -> int:
     ours = condition_table.markdown(table)
     curve = curves(results.episodes(args.db, args.experiment, config_hash=trained))
     experiment_runs = results.runs(args.db, args.experiment, config_hash=trained)
+    gains = gains_diagnosis(experiment_runs, args.test_episodes or 10)
     weight = weight_diagnosis(experiment_runs, args.test_episodes or 10)
     experiment = get_experiment(REPO / "experiments.toml", args.experiment)
     amount = args.episodes or experiment.budget.amount
     unit = "episodes" if args.episodes else experiment.budget.unit
     budget = f"{len(experiment.seeds)} seeds × {amount} {unit} per run, the {experiment.preset} preset"
-    print(f"\nOurs:\n{ours}\nThe paper's:\n{PAPER_TABLE_1}\nCurves:\n{curve}\nWeight, diagnosed:\n{weight}\n"
+    print(f"\nOurs:\n{ours}\nThe paper's:\n{PAPER_TABLE_1}\nCurves:\n{curve}\nGains, diagnosed:\n{gains}\nWeight, diagnosed:\n{weight}\n"
           f"{'PASS' if ok else 'FAIL'}: {verdict}")
     if not args.no_markdown:
         with open(REPO / "docs" / "impedance.md", "a", encoding="utf-8") as handle:
             command = " ".join(["python benchmarks/impedance.py", *(argv if argv is not None else sys.argv[1:])])
-            handle.write("\n" + section(args.experiment, command, budget, ours, verdict, ok, curve, weight))
+            handle.write("\n" + section(args.experiment, command, budget, ours, verdict, ok, curve, gains, weight))
         print("appended to docs/impedance.md")
         from slackrl.report.reproduction import write_kept_block
 
         study = ("## The robot study: Table I in simulation\n\nThe newest `make bench-impedance` entry of "
                  "[docs/impedance.md](docs/impedance.md) (which has the task's design notes and every earlier entry):\n\n")
-        entry = section(args.experiment, command, budget, ours, verdict, ok, curve, weight).replace("## ", "### ", 1)
+        entry = section(args.experiment, command, budget, ours, verdict, ok, curve, gains, weight).replace("## ", "### ", 1)
         write_kept_block(REPO / "REPRODUCTION.md", study + entry)
         print("and written into REPRODUCTION.md's robot-study section")
     return 0 if ok else 1

@@ -194,3 +194,58 @@ def test_the_impedance_check_needs_both_methods_at_the_best_constant_and_says_ho
     assert not vanilla_check(table(47.0, 46.0), 46.99)[0]
     ok, text = vanilla_check(table(47.0, 50.0).iloc[[0, 1]], 46.99)
     assert not ok and text == "no Vanilla tests of slack"
+
+
+def test_holding_one_gain_replaces_only_its_three_actions_with_the_step_towards_the_held_value():
+    import numpy as np
+    from impedance import GainsHeld
+
+    from slackrl.tasks.impedance import OBS_LAYOUT
+
+    class Policy:
+        def __call__(self, obs):
+            return np.full(6, 0.25)
+
+        def log_prob(self, replaced_by):
+            return -1.5
+
+    obs = np.zeros(32)
+    obs[OBS_LAYOUT["k_p"]], obs[OBS_LAYOUT["k_d"]] = 0.5, 0.5  # k_p 50, k_d 5 on every axis
+    # a step may move k_d by 5 % of 10 = 0.5 and k_p by 5: k_d 5 -> 4.8 is -0.4 of a step, 5 -> 2 is beyond one
+    # step (clipped at -1); k_p 50 -> 52 is +0.4 of a step
+    assert np.allclose(GainsHeld(Policy(), k_d=4.8)(obs), [0.25] * 3 + [-0.4] * 3)
+    assert np.allclose(GainsHeld(Policy(), k_d=2.0)(obs), [0.25] * 3 + [-1.0] * 3)
+    assert np.allclose(GainsHeld(Policy(), k_p=52.0)(obs), [0.4] * 3 + [0.25] * 3)
+    assert GainsHeld(Policy(), k_d=2.0).log_prob(None) == -1.5  # scored by the wrapped policy
+
+
+def test_the_worker_memory_breakdown_reads_each_stage_of_a_fresh_worker():
+    from worker_memory import table
+
+    done = subprocess.run([sys.executable, str(BENCH / "worker_memory.py"), "--preset", "sb3", "--members", "1",
+                           "--updates", "3", "--modes", "eager", "--no-markdown"], capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr
+    rows = {line.split("|")[1].strip(): float(line.split("|")[2]) for line in done.stdout.splitlines()
+            if line.startswith("| ") and line.split("|")[2].strip().replace(".", "").isdigit()}
+    assert list(rows)[0] == "torch imported" and "peak over the next 3 updates" in rows
+    assert rows["torch imported"] > 50  # torch's own libraries, in any build
+    assert rows["peak during those"] >= rows["after its first 2 updates (compiled: a cold compile)"] >= rows["torch imported"]
+    # a stage a mode lacks is a dash, not a number
+    lines = table({"eager": [("a", 1.0), ("c", 4.0)], "compiled": [("a", 2.0), ("b", 3.0), ("c", 5.0)]})
+    assert lines[2:] == ["| a | 1 | 2 |", "| b | — | 3 |", "| c | 4 | 5 |"]
+    bad = subprocess.run([sys.executable, str(BENCH / "worker_memory.py"), "--modes", "jit"], capture_output=True,
+                         text=True, timeout=60)
+    assert bad.returncode != 0 and "--modes 'jit': expected some of eager, compiled" in bad.stderr
+
+
+def test_the_damping_of_a_traced_episode_is_its_mean_and_its_share_of_axis_steps_next_to_a_bound():
+    from types import SimpleNamespace
+
+    from impedance import damping
+
+    # k_d on x: 0.2 and 9.8 (within 0.5, one step, of the bounds 0 and 10), y: 2 and 2, z: 5 and 0.5 (not within)
+    episode = SimpleNamespace(trace={"k_d_x": [0.2, 9.8], "k_d_y": [2.0, 2.0], "k_d_z": [5.0, 0.5]})
+    mean, at_bound = damping(episode)
+    assert mean == pytest.approx((0.2 + 9.8 + 2 + 2 + 5 + 0.5) / 6)
+    assert at_bound == pytest.approx(100 * 2 / 6)
