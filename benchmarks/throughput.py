@@ -121,11 +121,14 @@ def sb3_parallel(args: argparse.Namespace) -> dict:
             "processes": [dict(p["processes"][0], role="worker") for p in parts]}
 
 
-def episode_clock(samples: dict[int, list[tuple[float, int]]]) -> Callable[[list], None]:
+def episode_clock(samples: dict[int, list[tuple[float, int]]],
+                  first_episode: dict[int, float] | None = None) -> Callable[[list], None]:
     """A records callback that keeps each run's (time, env step) at its episode ends, from the records' own
     ``wall_time``: seconds since the run's trainer started, which is when it emits 'started'. That record's
     arrival anchors the run on this machine's clock, so runs of groups in other processes share one time axis;
-    the arrival of 'finished' (which carries no wall_time) closes the run at its budget."""
+    the arrival of 'finished' (which carries no wall_time) closes the run at its budget. ``first_episode`` gets
+    each run's wall_time at its first episode's end: its trainer's start-up, a compile included (the trainer
+    compiles before its first env step)."""
     from slackrl.records import EpisodeEnded, RunFinished, RunStarted
 
     origin: dict[int, float] = {}
@@ -136,6 +139,8 @@ def episode_clock(samples: dict[int, list[tuple[float, int]]]) -> Callable[[list
                 origin[r.run_id], samples[r.run_id] = time.time(), []
             elif isinstance(r, EpisodeEnded):
                 samples[r.run_id].append((origin[r.run_id] + r.wall_time, r.env_step))
+                if first_episode is not None:
+                    first_episode.setdefault(r.run_id, r.wall_time)
             elif isinstance(r, RunFinished):
                 samples[r.run_id].append((time.time(), r.env_steps))
     return on_records
@@ -167,14 +172,16 @@ def slackrl_sweep(args: argparse.Namespace, preset: str, precision: str, members
     overrides, config = slackrl_config(args, preset, precision, extra)
     experiment = Experiment(f"bench-{preset}-{precision}-{members}", (args.task,), ("sac",), tuple(range(members)),
                             Budget("steps", window(args).end), preset, overrides, test_episodes=1)
-    samples, groups = {}, []
+    samples: dict[int, list[tuple[float, int]]] = {}
+    first_episode: dict[int, float] = {}
+    groups: list[int] = []
 
     def plan(rows) -> None:  # the group sizes, as the scheduler plans them
         groups.extend(len(g.members) for g in plan_groups(rows, default_group_size(device), ""))
 
     with tempfile.TemporaryDirectory(prefix="slackrl-bench-") as tmp:
         options = SweepOptions(backend="local", device=device, results_dir=f"{tmp}/results")
-        summary = run_experiment(experiment, f"{tmp}/bench.db", options, on_records=episode_clock(samples),
+        summary = run_experiment(experiment, f"{tmp}/bench.db", options, on_records=episode_clock(samples, first_episode),
                                  on_plan=plan)
         reaped = reap_children(60)  # a child's peak RSS counts in RUSAGE_CHILDREN once it is reaped
     if summary.failed or summary.interrupted:
@@ -188,6 +195,7 @@ def slackrl_sweep(args: argparse.Namespace, preset: str, precision: str, members
     result = {"layout": f"{len(groups)} group(s) ({'+'.join(map(str, groups))}) in {where}"
                         + ("" if device == "cpu" else f", {device}"),
               "runs": [samples[k] for k in sorted(samples)], "updates_per_step": config.gradient_steps,
+              "first_episode_s": max(first_episode.values(), default=math.nan),
               "processes": [process("driver", peak_rss(), host_bytes if workers == 1 else 0)]}
     if workers > 1:  # each worker holds one group at a time; the largest is the one the target judges
         result["processes"].append(process("largest worker" if reaped else "largest reaped worker",
@@ -274,6 +282,8 @@ TARGETS = [  # (case, reference case, goal, claim)
 COMPILED_PAIRS = [("slackrl-m1-compiled", "slackrl-m1"), ("slackrl-m1-paper-compiled", "slackrl-m1-paper"),
                   ("slackrl-sweep-paper-compiled", "slackrl-sweep-paper")]
 """(compiled case, the same case eager): whether compile = "auto" picks the faster of the two is reported."""
+COLD_COMPILE_S = 120.0
+"""Seconds a worker may take to compile its update with an empty inductor cache (2 cores)."""
 COMPILED_HEADROOM = 550 * MB
 """Peak RSS over the replay buffers allowed a process that compiled its update (torch._dynamo, inductor, the
 compiled kernels), against MEMORY_HEADROOM for an eager one."""
@@ -332,7 +342,9 @@ def combine_rounds(rounds: list[dict]) -> dict:
     """One case over ``--rounds``: the median rates; memory of the round with the largest RSS − buffers."""
     return max(rounds, key=lambda r: r["over"]) | {"env_rate": statistics.median(r["env_rate"] for r in rounds),
                                                     "updates_rate": statistics.median(r["updates_rate"] for r in rounds),
-                                                    "round_rates": [r["updates_rate"] for r in rounds]}
+                                                    "round_rates": [r["updates_rate"] for r in rounds],
+                                                    "first_episode_s": statistics.median(
+                                                        r.get("first_episode_s", math.nan) for r in rounds)}
 
 
 def round_schedule(cases: list[str], isas: list[str], rounds: int) -> list[tuple[str, str]]:
@@ -431,13 +443,31 @@ def target_lines(args, labels: dict, results: dict, isas: list[str]) -> list[str
                          f"(medians {rates})" if len(per_round) > 1 else f"{ratio_text(r)} ({rates})")
             lines.append(f"- **{verdict}** [{took}] {claim.format(**fill)}: {value}")
     for isa in isas:
-        lines += auto_lines(labels, results, isa)
+        lines += auto_lines(labels, results, isa) + compile_time_lines(labels, results, isa)
     judged = [(n, s) for (_, n), s in results.items() if n.startswith("slackrl") and not s.get("gpu")]
     if judged:
         name, s = max(judged, key=lambda c: c[1]["over"] - headroom(c[1]))
         lines.append(f"- **{'PASS' if s['over'] <= headroom(s) else 'FAIL'}** memory: every slackrl process's peak "
                      f"RSS ≤ its replay buffers' raw size + 400 MB (+ 550 MB compiled): worst RSS − buffers "
                      f"{fmt_mb(s['over'])} ({labels[name]} [{s['isa']}], {s['worst']['role']})")
+    return lines
+
+
+def compile_time_lines(labels: dict, results: dict, isa: str) -> list[str]:
+    """For every compiled case measured beside its eager twin: how long its slowest trainer took from its start to
+    its first episode's end against the eager twin's (the median of the rounds; every round compiles into an empty
+    cache), the difference being the cold compile, against :data:`COLD_COMPILE_S`."""
+    lines = []
+    for compiled, eager in COMPILED_PAIRS:
+        on, off = results.get((isa, compiled)), results.get((isa, eager))
+        if not on or not off or not math.isfinite(on.get("first_episode_s", math.nan)) \
+                or not math.isfinite(off.get("first_episode_s", math.nan)):
+            continue
+        took = on["first_episode_s"] - off["first_episode_s"]
+        lines.append(f"- **{'PASS' if took <= COLD_COMPILE_S else 'FAIL'}** [{on['isa']}] cold compile ≤"
+                     f" {COLD_COMPILE_S:.0f} s, {labels[compiled]}: the first episode ended"
+                     f" {on['first_episode_s']:.1f} s after the trainer started, {off['first_episode_s']:.1f} s eager:"
+                     f" about {took:.0f} s of compiling")
     return lines
 
 

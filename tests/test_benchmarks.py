@@ -249,3 +249,35 @@ def test_the_damping_of_a_traced_episode_is_its_mean_and_its_share_of_axis_steps
     mean, at_bound = damping(episode)
     assert mean == pytest.approx((0.2 + 9.8 + 2 + 2 + 5 + 0.5) / 6)
     assert at_bound == pytest.approx(100 * 2 / 6)
+
+
+def test_the_clock_keeps_each_runs_first_episode_end_as_its_start_up():
+    from slackrl.records import EpisodeEnded, RunStarted
+
+    def ended(run_id: int, step: int, wall: float) -> EpisodeEnded:
+        return EpisodeEnded(run_id=run_id, episode=step // 20, env_step=step, episode_return=0.0, length=20,
+                            wall_time=wall)
+
+    samples: dict = {}
+    first: dict = {}
+    clock = throughput_py.episode_clock(samples, first)
+    clock([RunStarted(run_id=1), RunStarted(run_id=2)])
+    clock([ended(1, 20, 61.5), ended(2, 25, 0.4)])
+    clock([ended(1, 40, 61.9), ended(2, 45, 0.8)])
+    assert first == {1: 61.5, 2: 0.4}  # the first episode's wall time, not a later one's
+    assert [step for _, step in samples[1]] == [20, 40]
+
+
+def test_the_cold_compile_is_the_compiled_cases_start_up_beyond_its_eager_twins():
+    labels = {n: n for n in throughput_py.CASES}
+    results = {("native", "slackrl-m1-paper"): {"first_episode_s": 1.5, "isa": "AVX2"},
+               ("native", "slackrl-m1-paper-compiled"): {"first_episode_s": 53.0, "isa": "AVX2"},
+               ("native", "slackrl-sweep-paper"): {"first_episode_s": 2.0, "isa": "AVX2"},
+               ("native", "slackrl-sweep-paper-compiled"): {"first_episode_s": 130.0, "isa": "AVX2"},
+               ("native", "slackrl-m1-compiled"): {"first_episode_s": 40.0, "isa": "AVX2"}}  # no eager twin here
+    lines = throughput_py.compile_time_lines(labels, results, "native")
+    assert lines == [
+        "- **PASS** [AVX2] cold compile ≤ 120 s, slackrl-m1-paper-compiled: the first episode ended 53.0 s after the"
+        " trainer started, 1.5 s eager: about 52 s of compiling",
+        "- **FAIL** [AVX2] cold compile ≤ 120 s, slackrl-sweep-paper-compiled: the first episode ended 130.0 s after"
+        " the trainer started, 2.0 s eager: about 128 s of compiling"]

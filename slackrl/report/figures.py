@@ -491,8 +491,8 @@ def trace_figure(episodes: Mapping[str, pd.DataFrame], caption_kind: str = "") -
                     plot_hline(ax, SIGNAL_LINES[group])
                 if c == 0:
                     ax.set_ylabel(SIGNAL_LABELS.get(group, group))
-                if len(members) > 1 and c == len(methods) - 1:
-                    ax.legend(loc="upper right", frameon=False, fontsize=7)
+                if len(members) > 1 and c == len(methods) - 1:  # beside the last panel, off its lines
+                    ax.legend(loc="center left", bbox_to_anchor=(1.0, 0.5), frameon=False, fontsize=7)
                 if r == len(groups) - 1:
                     ax.set_xlabel("Control step")
     return fig
