@@ -94,3 +94,16 @@ def test_the_compile_cache_goes_under_the_storage_folder_unless_the_user_set_one
     monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path / "mine"))
     assert runtime.use_compile_cache(tmp_path / "c") == tmp_path / "mine"
     assert os.environ["TORCHINDUCTOR_CACHE_DIR"] == str(tmp_path / "mine")
+
+
+def test_inductors_own_default_in_the_variable_does_not_count_as_the_users_choice(tmp_path):
+    # importing torch._dynamo writes inductor's fallback folder (/tmp/torchinductor_<user>) into
+    # TORCHINDUCTOR_CACHE_DIR; the run's storage folder must still win over it, as over an unset variable
+    code = ("import os, sys, torch._dynamo\n"
+            "from slackrl.train.runtime import inductor_default_cache, use_compile_cache\n"
+            "print(os.environ['TORCHINDUCTOR_CACHE_DIR'] == inductor_default_cache())\n"
+            "print(use_compile_cache(sys.argv[1]))\n")
+    env = {k: v for k, v in os.environ.items() if k != "TORCHINDUCTOR_CACHE_DIR"}
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "run")], env=env, capture_output=True,
+                         text=True, check=True)
+    assert out.stdout.split() == ["True", str(tmp_path / "run" / "compile-cache")]

@@ -141,12 +141,25 @@ def usable_cpus(cgroup_root: Path = Path("/sys/fs/cgroup"), environ: dict | None
     return min(found, key=lambda a: a.cpus)
 
 
+def inductor_default_cache() -> str | None:
+    """The folder inductor falls back to without TORCHINDUCTOR_CACHE_DIR (``/tmp/torchinductor_<user>``), which its
+    first use, importing torch._dynamo included, writes into that variable; None where this torch has no such
+    function."""
+    try:
+        from torch._inductor.runtime.cache_dir_utils import default_cache_dir
+    except ImportError:
+        return None
+    return os.path.abspath(default_cache_dir())
+
+
 def use_compile_cache(storage: str | Path) -> Path:
     """Keep torch.compile's artefacts (inductor's kernels and graphs) in ``<storage>/compile-cache``, so that another
     worker of the sweep, or the run resumed, loads them instead of compiling again; a TORCHINDUCTOR_CACHE_DIR set
-    by the user wins. Returns the folder in use."""
+    by the user wins, but not inductor's own default, which inductor puts there itself once anything has imported
+    it. Returns the folder in use."""
     global _cache_set_here
-    if os.environ.get("TORCHINDUCTOR_CACHE_DIR") in (None, _cache_set_here):
+    chosen = os.environ.get("TORCHINDUCTOR_CACHE_DIR")
+    if chosen in (None, _cache_set_here) or os.path.abspath(chosen) == inductor_default_cache():
         _cache_set_here = os.environ["TORCHINDUCTOR_CACHE_DIR"] = str(Path(storage).absolute() / "compile-cache")
     return Path(os.environ["TORCHINDUCTOR_CACHE_DIR"])
 
