@@ -117,7 +117,7 @@ class GainsHeld:
     """A policy under test whose k_p (or k_d) actions are replaced by those that move that gain towards a fixed
     value, the best constant's, on every axis; the other gain stays the policy's own. Run in Vanilla beside the
     policy itself, it splits the return the policy lacks into what its stiffness and what its damping schedule
-    cost. Its log-likelihoods come from the wrapped policy."""
+    cost. Its log-likelihoods are the wrapped policy's, of its own action (not reported by the diagnosis)."""
 
     def __init__(self, act, k_p: float | None = None, k_d: float | None = None) -> None:
         self.act, self.k_p, self.k_d = act, k_p, k_d
@@ -140,8 +140,8 @@ class GainsHeld:
 
 
 def damping(result) -> tuple[float, float]:
-    """A traced test episode's mean k_d over the three axes and steps, and the % of axis-steps it spent within one
-    step of a bound (below 5 % or above 95 % of its maximum)."""
+    """A traced test episode's mean k_d over the three axes and steps, and the % of axis-steps it spent less than
+    one step from a bound (below 5 % or above 95 % of its maximum)."""
     import numpy as np
 
     from slackrl.tasks.impedance import KD_MAX, STEP_FRACTION
@@ -168,10 +168,10 @@ def variants_table(runs, episodes: int, variants) -> str:
             rows.setdefault(run.method, {}).setdefault(name, []).extend(
                 (r.episode_return, r.metrics["exceedance"], r.metrics["effort"], *damping(r)) for r in results)
     lines = ["| Method | Test | Return [-] | Threshold exceedance [%] | Exerted effort [Nm] | k_d [N s/m] |"
-             " k_d within a step of a bound [%] |", "|---|---|---|---|---|---|---|"]
+             " k_d less than a step from a bound [%] |", "|---|---|---|---|---|---|---|"]
     for method, cases in rows.items():
         for name, values in cases.items():
-            cells = " | ".join(f"{col.mean():.2f} ({col.std():.2f})" for col in np.asarray(values).T)
+            cells = " | ".join(f"{col.mean():.2f} ({col.std(ddof=1):.2f})" for col in np.asarray(values).T)
             lines.append(f"| {'SAC' if method == 'sac' else 'Proposal'} | {name} | {cells} |")
     return "\n".join(lines) + "\n"
 
@@ -280,14 +280,15 @@ def main(argv: list[str] | None = None) -> int:
     ours = condition_table.markdown(table)
     curve = curves(results.episodes(args.db, args.experiment, config_hash=trained))
     experiment_runs = results.runs(args.db, args.experiment, config_hash=trained)
-    gains = gains_diagnosis(experiment_runs, args.test_episodes or 10)
-    weight = weight_diagnosis(experiment_runs, args.test_episodes or 10)
     experiment = get_experiment(REPO / "experiments.toml", args.experiment)
+    test_episodes = args.test_episodes or experiment.test_episodes  # the Vanilla tests' trajectories
+    gains = gains_diagnosis(experiment_runs, test_episodes)
+    weight = weight_diagnosis(experiment_runs, test_episodes)
     amount = args.episodes or experiment.budget.amount
     unit = "episodes" if args.episodes else experiment.budget.unit
     budget = f"{len(experiment.seeds)} seeds × {amount} {unit} per run, the {experiment.preset} preset"
-    print(f"\nOurs:\n{ours}\nThe paper's:\n{PAPER_TABLE_1}\nCurves:\n{curve}\nGains, diagnosed:\n{gains}\nWeight, diagnosed:\n{weight}\n"
-          f"{'PASS' if ok else 'FAIL'}: {verdict}")
+    print(f"\nOurs:\n{ours}\nThe paper's:\n{PAPER_TABLE_1}\nCurves:\n{curve}\nGains, diagnosed:\n{gains}\n"
+          f"Weight, diagnosed:\n{weight}\n{'PASS' if ok else 'FAIL'}: {verdict}")
     if not args.no_markdown:
         with open(REPO / "docs" / "impedance.md", "a", encoding="utf-8") as handle:
             command = " ".join(["python benchmarks/impedance.py", *(argv if argv is not None else sys.argv[1:])])
@@ -297,7 +298,8 @@ def main(argv: list[str] | None = None) -> int:
 
         study = ("## The robot study: Table I in simulation\n\nThe newest `make bench-impedance` entry of "
                  "[docs/impedance.md](docs/impedance.md) (which has the task's design notes and every earlier entry):\n\n")
-        entry = section(args.experiment, command, budget, ours, verdict, ok, curve, gains, weight).replace("## ", "### ", 1)
+        entry = section(args.experiment, command, budget, ours, verdict, ok, curve, gains, weight)
+        entry = entry.replace("## ", "### ", 1)
         write_kept_block(REPO / "REPRODUCTION.md", study + entry)
         print("and written into REPRODUCTION.md's robot-study section")
     return 0 if ok else 1

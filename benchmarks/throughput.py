@@ -181,8 +181,8 @@ def slackrl_sweep(args: argparse.Namespace, preset: str, precision: str, members
 
     with tempfile.TemporaryDirectory(prefix="slackrl-bench-") as tmp:
         options = SweepOptions(backend="local", device=device, results_dir=f"{tmp}/results")
-        summary = run_experiment(experiment, f"{tmp}/bench.db", options, on_records=episode_clock(samples, first_episode),
-                                 on_plan=plan)
+        summary = run_experiment(experiment, f"{tmp}/bench.db", options,
+                                 on_records=episode_clock(samples, first_episode), on_plan=plan)
         reaped = reap_children(60)  # a child's peak RSS counts in RUSAGE_CHILDREN once it is reaped
     if summary.failed or summary.interrupted:
         raise RuntimeError(f"{len(summary.failed)} of {members} runs failed ({next(iter(summary.failed.values()), '')})"
@@ -338,12 +338,19 @@ def summarise(result: dict, win: Window) -> dict:
     return out
 
 
+def finite_median(values) -> float:
+    """The median of the finite values (statistics.median is not defined with NaNs among them), NaN if none."""
+    finite = [v for v in values if math.isfinite(v)]
+    return statistics.median(finite) if finite else math.nan
+
+
 def combine_rounds(rounds: list[dict]) -> dict:
-    """One case over ``--rounds``: the median rates; memory of the round with the largest RSS − buffers."""
+    """One case over ``--rounds``: the median rates and start-up (``first_episode_s``, of the rounds that have
+    one); memory of the round with the largest RSS − buffers."""
     return max(rounds, key=lambda r: r["over"]) | {"env_rate": statistics.median(r["env_rate"] for r in rounds),
                                                     "updates_rate": statistics.median(r["updates_rate"] for r in rounds),
                                                     "round_rates": [r["updates_rate"] for r in rounds],
-                                                    "first_episode_s": statistics.median(
+                                                    "first_episode_s": finite_median(
                                                         r.get("first_episode_s", math.nan) for r in rounds)}
 
 

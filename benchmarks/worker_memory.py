@@ -6,9 +6,10 @@ pool worker does (:func:`slackrl.train.runtime.keep_freed_memory`) and reads its
 torch; importing slackrl's learner; importing torch._dynamo and inductor (compiled only: what ``compile = "on"``
 adds to a worker before anything compiles); building a learner of ``--members`` members (Hopper's shapes, as
 ``compiled_update.py`` builds them); its first two updates (the compile, cold: each compiled child has a fresh
-inductor cache); and the peak over the ``--updates`` updates after those (VmHWM, reset by
-``/proc/self/clear_refs``). `throughput.py` judges a worker's peak RSS above its replay buffers against 400 MB
-eager and 550 MB compiled; this says which part of that is torch, which the compiler and which the update itself.
+inductor cache) and their peak; and the peak over the ``--updates`` updates after those (VmHWM, reset by
+``/proc/self/clear_refs`` before each). `throughput.py` judges a worker's peak RSS above its replay buffers
+against 400 MB eager and 550 MB compiled; this says which part of that is torch, which the compiler and which the
+update itself.
 Linux only (``/proc``). Appends to BENCHMARKS.md unless --no-markdown.
 
     python benchmarks/worker_memory.py --preset paper --members 6
@@ -61,6 +62,7 @@ def stages(mode: str, preset: str, members: int, updates: int) -> list[tuple[str
     model = learner(preset, members, "on" if mode == "compiled" else "off")
     batch, active = constant_batch(members), np.ones(members, dtype=bool)
     out.append((f"learner of {members} member(s) built", status_mb("VmRSS")))
+    Path("/proc/self/clear_refs").write_text("5")  # VmHWM := VmRSS, so the next peak is of the first updates
     for _ in range(2):
         model.update(batch, active)
     out.append(("after its first 2 updates (compiled: a cold compile)", status_mb("VmRSS")))
@@ -80,7 +82,7 @@ def run_mode(mode: str, args: argparse.Namespace) -> list[tuple[str, float]]:
                                str(args.members), "--updates", str(args.updates)], env=env, capture_output=True,
                               text=True)
     if done.returncode != 0:
-        raise SystemExit(f"the {mode} worker failed: {done.stderr.strip().splitlines()[-1:]}")
+        raise SystemExit(f"the {mode} worker failed: {(done.stderr.strip().splitlines() or ['no output'])[-1]}")
     return [tuple(row) for row in json.loads(done.stdout.strip().splitlines()[-1])]
 
 

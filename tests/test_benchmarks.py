@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -230,7 +231,8 @@ def test_the_worker_memory_breakdown_reads_each_stage_of_a_fresh_worker():
             if line.startswith("| ") and line.split("|")[2].strip().replace(".", "").isdigit()}
     assert list(rows)[0] == "torch imported" and "peak over the next 3 updates" in rows
     assert rows["torch imported"] > 50  # torch's own libraries, in any build
-    assert rows["peak during those"] >= rows["after its first 2 updates (compiled: a cold compile)"] >= rows["torch imported"]
+    # the peaks are of their own stages (VmHWM reset before each), and an update allocates what the learner lacks
+    assert rows["peak over the next 3 updates"] > rows["learner of 1 member(s) built"] > rows["torch imported"]
     # a stage a mode lacks is a dash, not a number
     lines = table({"eager": [("a", 1.0), ("c", 4.0)], "compiled": [("a", 2.0), ("b", 3.0), ("c", 5.0)]})
     assert lines[2:] == ["| a | 1 | 2 |", "| b | — | 3 |", "| c | 4 | 5 |"]
@@ -281,3 +283,11 @@ def test_the_cold_compile_is_the_compiled_cases_start_up_beyond_its_eager_twins(
         " trainer started, 1.5 s eager: about 52 s of compiling",
         "- **FAIL** [AVX2] cold compile ≤ 120 s, slackrl-sweep-paper-compiled: the first episode ended 130.0 s after"
         " the trainer started, 2.0 s eager: about 128 s of compiling"]
+
+
+def test_a_round_without_a_start_up_does_not_decide_the_median():
+    nan = float("nan")
+    assert throughput_py.finite_median([nan, 5.0, 3.0]) == throughput_py.finite_median([3.0, 5.0, nan]) == 4.0
+    assert math.isnan(throughput_py.finite_median([nan, nan]))
+    rounds = [{"over": 1, "env_rate": 10.0, "updates_rate": 10.0, "first_episode_s": s} for s in (40.0, nan, 44.0)]
+    assert throughput_py.combine_rounds(rounds)["first_episode_s"] == 42.0

@@ -5,7 +5,8 @@ graph, forward and backward (AOTAutograd), with the random draws made outside so
 the eager update. The optimisers' and the target rule's steady-state steps (every member active) are compiled too,
 from their whole-tensor formulations (AdaTerm's and AT-/CAT-soft's; Adam and Polyak averaging are one fused kernel
 each already); their masked steps stay eager. ``torch._dynamo`` is imported here, and only when something is compiled:
-it costs ~70 MB of resident memory per process.
+it costs about 115 MB of resident memory per process (torch._dynamo, inductor and the sympy they load;
+BENCHMARKS.md).
 """
 
 from __future__ import annotations
