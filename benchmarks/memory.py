@@ -10,6 +10,7 @@ import multiprocessing
 import resource
 import sys
 import time
+from pathlib import Path
 
 MB = 1024 * 1024
 
@@ -37,6 +38,18 @@ def reap_children(timeout: float) -> bool:
             return False
         time.sleep(0.1)
     return True
+
+
+def status_mb(field: str, pid: int | str = "self") -> float | None:
+    """A memory field of a process's /proc status (VmRSS, VmHWM, ...) in MB; None once the process is gone or
+    where /proc has no such field."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith(field + ":"):
+                return int(line.split()[1]) / 1024
+    except (OSError, ValueError):
+        return None
+    return None
 
 
 def fmt_mb(n: float | None) -> str:

@@ -29,20 +29,10 @@ import time
 from pathlib import Path
 
 from machine import cpu_line, load_line, publish
+from memory import status_mb
 
 REPO = Path(__file__).resolve().parents[1]
 TOLERANCE = 0.05
-
-
-def rss_mb(pid: int) -> float | None:
-    """VmRSS of a process in MB (None once it is gone)."""
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024
-    except (OSError, ValueError):
-        return None
-    return None
 
 
 def session_pids(sid: int) -> list[int]:
@@ -82,7 +72,7 @@ def soak(args: argparse.Namespace, folder: Path) -> list[tuple[float, int, float
         while (elapsed := time.monotonic() - start) < args.minutes * 60:
             if proc.poll() is not None:
                 raise SystemExit(f"slackrl train exited early (rc {proc.returncode}): see {folder / 'train.log'}")
-            sizes = [rss_mb(p) or 0.0 for p in session_pids(proc.pid)]
+            sizes = [status_mb("VmRSS", p) or 0.0 for p in session_pids(proc.pid)]
             samples.append((elapsed / 60, env_steps(folder / "soak.db"), sum(sizes), max(sizes, default=0.0)))
             print(f"{elapsed / 60:6.1f} min  {samples[-1][1]:7d} steps  all {samples[-1][2]:7.1f} MB  training process"
                   f" {samples[-1][3]:7.1f} MB", flush=True)

@@ -465,10 +465,8 @@ def compile_time_lines(labels: dict, results: dict, isa: str) -> list[str]:
     its first episode's end against the eager twin's (the median of the rounds; every round compiles into an empty
     cache), the difference being the cold compile, against :data:`COLD_COMPILE_S`."""
     lines = []
-    for compiled, eager in COMPILED_PAIRS:
-        on, off = results.get((isa, compiled)), results.get((isa, eager))
-        if not on or not off or not math.isfinite(on.get("first_episode_s", math.nan)) \
-                or not math.isfinite(off.get("first_episode_s", math.nan)):
+    for compiled, _, on, off in measured_pairs(results, isa):
+        if not all(math.isfinite(s.get("first_episode_s", math.nan)) for s in (on, off)):
             continue
         took = on["first_episode_s"] - off["first_episode_s"]
         lines.append(f"- **{'PASS' if took <= COLD_COMPILE_S else 'FAIL'}** [{on['isa']}] cold compile ≤"
@@ -483,13 +481,18 @@ def headroom(s: dict) -> int:
     return COMPILED_HEADROOM if s.get("compile") == "on" else MEMORY_HEADROOM
 
 
+def measured_pairs(results: dict, isa: str) -> list[tuple[str, str, dict, dict]]:
+    """(compiled case, eager case, their results) of every pair of :data:`COMPILED_PAIRS` measured under ``isa``."""
+    return [(compiled, eager, results[(isa, compiled)], results[(isa, eager)]) for compiled, eager in COMPILED_PAIRS
+            if (isa, compiled) in results and (isa, eager) in results]
+
+
 def auto_lines(labels: dict, results: dict, isa: str) -> list[str]:
     """For every compiled case measured beside its eager twin: what compile = "auto" picks, and whether that is the
     faster of the two."""
     lines = []
-    for compiled, eager in COMPILED_PAIRS:
-        on, off = results.get((isa, compiled)), results.get((isa, eager))
-        if not on or not off or "auto_compile" not in on:
+    for compiled, eager, on, off in measured_pairs(results, isa):
+        if "auto_compile" not in on:
             continue
         faster = "on" if on["updates_rate"] > off["updates_rate"] else "off"
         verdict = "PASS" if on["auto_compile"] == faster else "FAIL"

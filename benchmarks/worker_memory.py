@@ -26,17 +26,18 @@ import tempfile
 from pathlib import Path
 
 from machine import cpu_line, load_line, machine_line, publish
+from memory import status_mb
 
 REPO = Path(__file__).resolve().parents[1]
 MODES = ("eager", "compiled")
 
 
-def status_mb(field: str) -> float:
-    """A VmRSS-like field of this process's /proc status, in MB."""
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith(field + ":"):
-            return int(line.split()[1]) / 1024
-    raise SystemExit(f"/proc/self/status has no {field}")
+def rss(field: str = "VmRSS") -> float:
+    """This process's VmRSS (or another /proc status field) in MB."""
+    mb = status_mb(field)
+    if mb is None:
+        raise SystemExit(f"/proc/self/status has no {field}")
+    return mb
 
 
 def stages(mode: str, preset: str, members: int, updates: int) -> list[tuple[str, float]]:
@@ -50,27 +51,27 @@ def stages(mode: str, preset: str, members: int, updates: int) -> list[tuple[str
     import torch
 
     torch.set_num_threads(1)
-    out.append(("torch imported", status_mb("VmRSS")))
+    out.append(("torch imported", rss()))
     from compiled_update import constant_batch, learner
 
-    out.append(("slackrl's learner imported", status_mb("VmRSS")))
+    out.append(("slackrl's learner imported", rss()))
     if mode == "compiled":
         import torch._dynamo  # noqa: F401  (what compile = "on" imports)
         import torch._inductor.compile_fx  # noqa: F401
 
-        out.append(("torch._dynamo and inductor imported", status_mb("VmRSS")))
+        out.append(("torch._dynamo and inductor imported", rss()))
     model = learner(preset, members, "on" if mode == "compiled" else "off")
     batch, active = constant_batch(members), np.ones(members, dtype=bool)
-    out.append((f"learner of {members} member(s) built", status_mb("VmRSS")))
+    out.append((f"learner of {members} member(s) built", rss()))
     Path("/proc/self/clear_refs").write_text("5")  # VmHWM := VmRSS, so the next peak is of the first updates
     for _ in range(2):
         model.update(batch, active)
-    out.append(("after its first 2 updates (compiled: a cold compile)", status_mb("VmRSS")))
-    out.append(("peak during those", status_mb("VmHWM")))
+    out.append(("after its first 2 updates (compiled: a cold compile)", rss()))
+    out.append(("peak during those", rss("VmHWM")))
     Path("/proc/self/clear_refs").write_text("5")  # VmHWM := VmRSS
     for _ in range(updates):
         model.update(batch, active)
-    out.append((f"peak over the next {updates} updates", status_mb("VmHWM")))
+    out.append((f"peak over the next {updates} updates", rss("VmHWM")))
     return out
 
 
