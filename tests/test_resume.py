@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from typer.testing import CliRunner
 
 from slackrl.cli import app
@@ -28,6 +29,8 @@ from slackrl.records import CheckpointSaved, EpisodeEnded, Record, RunFinished, 
 from slackrl.store import StoreWriter, connect
 from slackrl.store.heartbeat import owner_alive
 from slackrl.sweep.scheduler import SweepOptions, plan_groups, run_experiment
+from slackrl.train.checkpoint import load_checkpoint
+from slackrl.train.policy import load_policy
 from slackrl.train.trainer import train_group
 from tests.dbcheck import check_db, integrity, read_episodes, read_runs
 from tests.helpers import GATED_TASK, TIMEOUT, Trainer, wait_for, write_config
@@ -434,6 +437,12 @@ def test_checkpoints_removed_when_a_run_finishes_unless_kept(tmp_path, one_torch
     assert result.exit_code == 0, result.output
     (run,) = read_runs(kept / "db.sqlite").values()
     assert run["status"] == "finished"
-    assert run["checkpoint_episode"] == 1 and Path(run["checkpoint_path"]).is_file()
+    assert run["checkpoint_episode"] == 2 and Path(run["checkpoint_path"]).is_file()  # its final state, not episode 1's
     assert Path(run["checkpoint_path"]).parent == kept / "checkpoints"
     assert sorted((kept / "checkpoints").glob("*")) == [Path(run["checkpoint_path"])]
+    final = load_checkpoint(run["checkpoint_path"])  # the state the policy was taken from
+    assert final.episodes == 2
+    policy = load_policy(run["policy_path"]).actor.state_dict()
+    assert final.learner["actor"].keys() == policy.keys()
+    for name, saved in final.learner["actor"].items():
+        torch.testing.assert_close(saved, policy[name][0], rtol=0, atol=0)

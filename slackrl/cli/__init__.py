@@ -229,7 +229,7 @@ def train(
     address: Optional[str] = typer.Option(None, "--address", help="Ray cluster address ('auto' or host:port); none starts a local Ray."),
     storage: Optional[str] = typer.Option(None, "--storage", help="Folder for checkpoints and the compile cache, one every node mounts on a cluster (default: the database's folder)."),
     allow_network_db: bool = NETWORK_DB_OPTION,
-    keep_checkpoints: bool = typer.Option(False, "--keep-checkpoints", help="Keep checkpoints of finished runs."),
+    keep_checkpoints: bool = typer.Option(False, "--keep-checkpoints", help="Keep each finished run's checkpoint of its final state (critics, optimisers, replay buffer)."),
     retry_failed: bool = typer.Option(False, "--retry-failed", help="Train failed runs again (from their checkpoint if it exists)."),
     tensorboard: Optional[Path] = typer.Option(None, "--tensorboard", help="Also write TensorBoard event files here as episodes arrive, one folder per run."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),

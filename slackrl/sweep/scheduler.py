@@ -98,9 +98,10 @@ def split_evenly(items: Sequence, max_size: int) -> list[list]:
 
 
 def plan_groups(rows: Sequence[RunRow], group_size: int, storage: str, file_prefix: str = "",
-                sweep: str = "") -> list[GroupSpec]:
+                sweep: str = "", final_checkpoint: bool = False) -> list[GroupSpec]:
     """Pack runs with equal task and settings into groups of at most ``group_size`` members (checkpoints to
-    ``storage``; ``sweep`` names this dispatch, see :attr:`GroupSpec.sweep`)."""
+    ``storage``; ``sweep`` names this dispatch, see :attr:`GroupSpec.sweep`; ``final_checkpoint``: see
+    :attr:`GroupSpec.final_checkpoint`)."""
     by_key: dict[tuple, list[RunRow]] = defaultdict(list)
     for row in rows:
         by_key[row.spec.group_key].append(row)
@@ -112,7 +113,8 @@ def plan_groups(rows: Sequence[RunRow], group_size: int, storage: str, file_pref
                 MemberSpec(r.run_id, r.spec.method, r.spec.seed, r.checkpoint_path if r.checkpoint_path else None)
                 for r in chunk
             )
-            groups.append(GroupSpec(first.task, first.config, first.budget, members, storage, file_prefix, sweep))
+            groups.append(GroupSpec(first.task, first.config, first.budget, members, storage, file_prefix, sweep,
+                                    final_checkpoint))
     return groups
 
 
@@ -195,7 +197,7 @@ def run_experiment(
         summary.busy_elsewhere = claim.busy_elsewhere
         if on_plan:
             on_plan(claimed)
-        groups = plan_groups(claimed, group_size, str(storage), options.file_prefix, sweep)
+        groups = plan_groups(claimed, group_size, str(storage), options.file_prefix, sweep, options.keep_checkpoints)
         workers = min(max_workers, max(len(groups), 1))
         threads, layout = worker_threads(options.backend, workers, device, options.threads)
         if on_layout:

@@ -81,6 +81,9 @@ class GroupSpec:
     """The driver's name for this dispatch ('' outside a sweep). Checkpoints carry it, so that this group, restarted
     after a lost node, resumes each member from the newest checkpoint this same dispatch wrote (its records are
     all with the driver), and never from one of another sweep, whose records may have been lost with its driver."""
+    final_checkpoint: bool = False
+    """Also checkpoint each member as it finishes (``--keep-checkpoints``), so that a finished run's kept checkpoint
+    is its final state — critics, optimisers and replay buffer included — not the last periodic one."""
 
     @property
     def run_ids(self) -> list[int]:
@@ -358,6 +361,8 @@ class GroupTrainer:
     def _finish(self, j: int) -> None:
         if self._check_finite(j):
             return
+        if self.spec.final_checkpoint:
+            self._checkpoint(j)
         policy = tensor_bytes(policy_blob(self.learner.member_actor_state(j), self.cfg, self.spec.task,
                                           self.info.obs_dim, self.info.act_dim, self.info.action_low,
                                           self.info.action_high, self.info.discrete))
