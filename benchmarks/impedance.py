@@ -5,7 +5,9 @@ Trains, tests and reports an impedance experiment of experiments.toml through th
 `slackrl eval`, `slackrl report`: the commands a user types), then checks that both methods reach the mean return
 of the best scripted constant impedance (:data:`slackrl.tasks.schedules.BEST_CONSTANT`, run on the same Vanilla
 trajectories) in the Vanilla test, prints the Table I it got beside the paper's, and appends both, with
-the verdict, to docs/impedance.md and into REPRODUCTION.md's robot-study section (unless --no-markdown). Reruns train nothing that is already finished.
+the verdict, to docs/impedance.md and into REPRODUCTION.md's robot-study section (unless --no-markdown). Reruns train nothing that is already finished; the
+runs keep the checkpoints of their final state (`--keep-checkpoints`), so a rerun at more --episodes continues them
+rather than training again from the start.
 
     python benchmarks/impedance.py                          # impedance-small, as `make bench-impedance`
     python benchmarks/impedance.py --episodes 2 --test-episodes 2 --no-markdown   # a smoke run of the pipeline
@@ -266,7 +268,7 @@ def main(argv: list[str] | None = None) -> int:
 
     train_args = ["--episodes", str(args.episodes)] if args.episodes else []
     train_args += ["--group-size", str(args.group_size)] if args.group_size else []
-    run_cli("train", "-e", args.experiment, "--db", args.db, "--quiet", *train_args)
+    run_cli("train", "-e", args.experiment, "--db", args.db, "--quiet", "--keep-checkpoints", *train_args)
     run_cli("eval", "-e", args.experiment, "--db", args.db, *(["-n", str(args.test_episodes)] if args.test_episodes else []))
     trained = just_trained_config(results.configs(args.db, args.experiment))
     run_cli("report", "-e", args.experiment, "--db", args.db, "--config-hash", trained)

@@ -93,3 +93,17 @@ def test_member_state_round_trip_and_an_episode_cut_by_a_checkpoint():
                                   _ref_rows(added + [(s[0], np.zeros(ACT), 0.0, 2 * s[0], 0.0)]))
     with pytest.raises(SlackrlError, match="rows"):
         ReplayBuffer(1, 50, OBS, ACT).load_member_state(0, state)
+
+
+def test_a_ring_that_never_filled_grows_into_a_larger_one_with_the_same_rows_and_draws():
+    small = ReplayBuffer(1, 100, OBS, ACT)  # a run's ring at its budget ...
+    added = _fill(small, 0, seed=5, steps=80)
+    large = ReplayBuffer(1, 300, OBS, ACT)  # ... continued at three times the budget
+    large.load_member_state(0, small.member_state(0))
+    np.testing.assert_array_equal(_rows(large.transitions(0)), _ref_rows(added))
+    for key, value in small.sample(64, [np.random.default_rng(9)], np.array([True]))._asdict().items():
+        assert torch.equal(getattr(large.sample(64, [np.random.default_rng(9)], np.array([True])), key), value), key
+    full = ReplayBuffer(1, 20, OBS, ACT)  # a ring that wrapped has lost rows a larger one would still hold
+    _fill(full, 0, seed=6, steps=80)
+    with pytest.raises(SlackrlError, match="rows"):
+        large.load_member_state(0, full.member_state(0))

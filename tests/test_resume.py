@@ -7,11 +7,13 @@ driver alone (what an OOM killer or a lost node does) and still clean up any wor
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 import os
 import random
 import signal
 import socket
+import sqlite3
 import subprocess
 import sys
 import threading
@@ -409,6 +411,38 @@ def test_a_claim_respects_live_owners(tmp_path):
 
 
 # ----------------------------------------------------------------------------- checkpoint clean-up
+def test_a_longer_budget_continues_a_run_that_kept_its_final_checkpoint(tmp_path, one_torch_thread):
+    def experiment(episodes: int) -> Experiment:
+        return Experiment("grow", ("Pendulum-v1",), ("sac",), (0,), Budget("episodes", episodes), overrides=TINY,
+                          test_episodes=2)
+
+    def curve(db: Path, run_id: int) -> list[tuple]:  # every column the training writes but its wall time
+        with sqlite3.connect(db) as conn:
+            return conn.execute("SELECT episode, env_step, episode_return, length, log_pi, action_norm, alpha,"
+                                " critic_loss, actor_loss, alpha_loss FROM episodes WHERE run_id = ? ORDER BY episode",
+                                (run_id,)).fetchall()
+
+    straight = tmp_path / "straight"  # four episodes in one go: the reference
+    (reference,) = run_experiment(experiment(4), str(straight / "db.sqlite"),
+                                  SweepOptions(workers=1, device="cpu", results_dir=str(straight))).finished
+    grown = tmp_path / "grown"
+    options = SweepOptions(workers=1, device="cpu", results_dir=str(grown), keep_checkpoints=True)
+    (short,) = run_experiment(experiment(2), str(grown / "db.sqlite"), options).finished
+    longer = run_experiment(experiment(4), str(grown / "db.sqlite"), dataclasses.replace(options, keep_checkpoints=False))
+    (continued,) = longer.finished
+    assert longer.continued == {continued: short}
+    assert len(curve(grown / "db.sqlite", continued)) == 4
+    assert curve(grown / "db.sqlite", continued) == curve(straight / "db.sqlite", reference)
+    runs, reference_run = read_runs(grown / "db.sqlite"), read_runs(straight / "db.sqlite")[reference]
+    ours, theirs = load_policy(runs[continued]["policy_path"]).actor, load_policy(reference_run["policy_path"]).actor
+    for (name, value), other in zip(ours.state_dict().items(), theirs.state_dict().values()):
+        torch.testing.assert_close(value, other, rtol=0, atol=0, msg=name)
+    # the shorter run keeps its final checkpoint; the continued run's copy went when it finished (not kept)
+    assert Path(runs[short]["checkpoint_path"]).is_file() and runs[short]["checkpoint_episode"] == 2
+    assert runs[continued]["checkpoint_path"] is None
+    assert sorted((grown / "checkpoints").glob("*")) == [Path(runs[short]["checkpoint_path"])]
+
+
 def test_checkpoints_removed_when_a_run_finishes_unless_kept(tmp_path, one_torch_thread):
     experiment = Experiment("ck", ("Pendulum-v1",), ("sac",), (0,), Budget("episodes", 2), overrides=TINY,
                             test_episodes=2)

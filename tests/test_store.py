@@ -12,6 +12,7 @@ from slackrl.errors import ConfigError, StoreError
 from slackrl.experiments import Budget, Experiment
 from slackrl.records import CheckpointSaved, EpisodeEnded, RunFailed, RunFinished, RunStarted
 from slackrl.store import StoreWriter, atomic, connect
+from slackrl.store.continuation import shorter_budget
 from slackrl.store.db import migrate
 from slackrl.store.schema import LATEST_VERSION, MIGRATIONS
 
@@ -286,3 +287,17 @@ def test_the_test_conditions_migration_keeps_every_stored_test_and_column(tmp_pa
               for t in ("test_sets", "test_episodes", "test_metrics", "test_traces")}
     assert counts == {"test_sets": 1, "test_episodes": 1, "test_metrics": 0, "test_traces": 0}
     conn.close()
+
+
+def test_which_finished_run_a_longer_budget_continues():
+    def config(unit: str = "episodes", amount: int = 60, lr: float = 3e-4, test_episodes: int = 10) -> dict:
+        return {"task": "ImpedanceM", "method": "sac", "seed": 0, "budget": {"unit": unit, "amount": amount},
+                "train": {"lr": lr}, "test": {"episodes": test_episodes}}
+
+    assert shorter_budget(config(amount=120), config(amount=60)) == 60
+    assert shorter_budget(config(amount=120), config(amount=60, test_episodes=3)) == 60  # tests shape no training
+    assert shorter_budget(config(amount=120), config(amount=60, lr=1e-3)) is None  # another training
+    assert shorter_budget(config(amount=60), config(amount=60)) is None  # the same budget: the same run
+    assert shorter_budget(config(amount=60), config(amount=120)) is None  # a longer one cannot be cut back
+    assert shorter_budget(config("steps", 2000), config("steps", 1000)) is None  # a step budget ends mid-episode
+    assert shorter_budget(config(amount=120), {**config(amount=60), "variant": "adam"}) is None

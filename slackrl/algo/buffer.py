@@ -146,11 +146,15 @@ class ReplayBuffer:
         }
 
     def load_member_state(self, m: int, state: dict[str, Any]) -> None:
-        """Restore member m from :meth:`member_state` output; the next add starts a new episode."""
-        if state.get("slots") != self.slots:
-            raise SlackrlError(f"checkpoint replay buffer has {state.get('slots')} rows, this run's has {self.slots} "
-                               "(another buffer_size or budget, or a checkpoint from an older slackrl)")
+        """Restore member m from :meth:`member_state` output; the next add starts a new episode. A ring that never
+        filled may go into a larger one (a run continued to a longer budget): its rows, write position and draws
+        (uniform over the rows written) are the same there."""
         n = int(state["filled"])
+        saved_slots = state.get("slots")
+        grows = isinstance(saved_slots, int) and n < saved_slots < self.slots
+        if saved_slots != self.slots and not grows:
+            raise SlackrlError(f"checkpoint replay buffer has {saved_slots} rows, this run's has {self.slots} "
+                               "(another buffer_size or budget, or a checkpoint from an older slackrl)")
         for name in ("obs", "act", "rew", "term"):
             getattr(self, name)[m, :n] = state[name].to(self.device)
         self.valid[m] = False

@@ -36,6 +36,7 @@ from slackrl.records import (
     TestFailed,
     TestSetDone,
 )
+from slackrl.store.continuation import shorter_budget
 from slackrl.store.db import atomic, now
 from slackrl.store.heartbeat import owner_alive
 
@@ -274,6 +275,33 @@ class StoreWriter:
                 )
                 claimed.append(RunRow(row.run_id, row.spec, "running", ckpt, ckpt_ep))
         return Claim(claimed, finished, failed, busy)
+
+    def shorter_twins(self, row: RunRow) -> list[tuple[int, int, str]]:
+        """(episodes, run id, checkpoint) of each finished run that ``row`` would continue (the same run at fewer
+        episodes, :func:`~slackrl.store.continuation.shorter_budget`, whose kept checkpoint is of its last episode),
+        the longest first."""
+        new = json.loads(json.dumps(row.spec.resolved(), sort_keys=True))
+        twins = []
+        for run_id, config, path, episode in self.conn.execute(
+                "SELECT run_id, config, checkpoint_path, checkpoint_episode FROM runs WHERE experiment = ? AND"
+                " task = ? AND method = ? AND seed = ? AND status = 'finished' AND checkpoint_path IS NOT NULL"
+                " AND run_id != ?", (row.spec.experiment, row.spec.task, row.spec.method, row.spec.seed, row.run_id)):
+            episodes = shorter_budget(new, json.loads(config))
+            if episodes is not None and episode == episodes:
+                twins.append((episodes, int(run_id), str(path)))
+        return sorted(twins, reverse=True)
+
+    def continue_from(self, row: RunRow, twin: int, checkpoint: str, episodes: int) -> RunRow:
+        """Make claimed ``row`` start where finished run ``twin`` ended: its first ``episodes`` episodes are copied
+        from the twin's, and it resumes from ``checkpoint`` (its own copy of the twin's final checkpoint)."""
+        columns = ", ".join(EPISODE_COLUMNS)
+        with atomic(self.conn):
+            self.conn.execute("DELETE FROM episodes WHERE run_id = ?", (row.run_id,))
+            self.conn.execute(f"INSERT INTO episodes (run_id, {columns}) SELECT ?, {columns} FROM episodes"
+                              " WHERE run_id = ? AND episode < ?", (row.run_id, twin, episodes))
+            self.conn.execute("UPDATE runs SET checkpoint_path = ?, checkpoint_episode = ? WHERE run_id = ?",
+                              (checkpoint, episodes, row.run_id))
+        return dataclasses.replace(row, checkpoint_path=checkpoint, checkpoint_episode=episodes)
 
     def release(self, run_ids: Iterable[int], status: str = "interrupted", error: str | None = None) -> None:
         """Return still-running runs to a resumable state (Ctrl-C, a dead worker)."""

@@ -7,6 +7,7 @@ one exists. A second driver on the same database only takes runs nobody live is 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import uuid
 from collections import defaultdict
@@ -17,8 +18,9 @@ from typing import Callable, Sequence
 from slackrl.algo.temperature import check_delta_bar
 from slackrl.conditions import check_conditions
 from slackrl.config import BOX_ONLY_FIELDS, BOX_ONLY_TEST_SETTINGS, DISCRETE_ONLY_FIELDS
-from slackrl.errors import ConfigError
+from slackrl.errors import ConfigError, SlackrlError
 from slackrl.experiments import Experiment
+from slackrl.files.artifacts import checkpoint_path
 from slackrl.files.shared_folder import check_storage_folder, place_marker
 from slackrl.records import RunFailed, RunFinished, RunRecord, TaskFacts
 from slackrl.store import StoreWriter, connect
@@ -26,6 +28,7 @@ from slackrl.store.filesystem import check_local_database
 from slackrl.store.heartbeat import STALE_HEARTBEAT, Heartbeat, owner_alive  # noqa: F401 (both are read from here)
 from slackrl.store.writer import RunRow, owner_id
 from slackrl.sweep.executors import connect_backend, make_executor
+from slackrl.train.checkpoint import load_checkpoint, save_checkpoint
 from slackrl.train.devices import default_workers, resolve_device
 from slackrl.train.envs import TaskInfo, check_task, task_conditions, task_info, task_revision
 from slackrl.train.runtime import thread_plan
@@ -118,6 +121,32 @@ def plan_groups(rows: Sequence[RunRow], group_size: int, storage: str, file_pref
     return groups
 
 
+def continue_shorter_runs(writer: StoreWriter, rows: Sequence[RunRow], storage: Path,
+                          file_prefix: str) -> tuple[list[RunRow], dict[int, int]]:
+    """Start each claimed run without a checkpoint from the final checkpoint a finished run at fewer episodes kept
+    (:mod:`slackrl.store.continuation`), copied to a file of its own, so it trains only the episodes beyond.
+    Returns the rows and {run id: the run it continues}."""
+    out, continued = [], {}
+    for row in rows:
+        for episodes, twin, path in ([] if row.checkpoint_path else writer.shorter_twins(row)):
+            try:
+                saved = load_checkpoint(path)
+            except SlackrlError:  # gone or unreadable: try a shorter twin, else train from scratch
+                continue
+            if saved.episodes != episodes:
+                continue
+            own = checkpoint_path(storage, file_prefix, row.run_id, episodes)
+            try:
+                save_checkpoint(own, dataclasses.replace(saved, run_id=row.run_id, sweep=""))
+            except OSError:  # the storage folder refuses it: train from scratch
+                break
+            row = writer.continue_from(row, twin, str(own), episodes)
+            continued[row.run_id] = twin
+            break
+        out.append(row)
+    return out, continued
+
+
 @dataclass
 class SweepOptions:
     """How to run a sweep (none of this changes a run's identity)."""
@@ -146,6 +175,8 @@ class SweepSummary:
     skipped_finished: int = 0
     skipped_failed: int = 0
     busy_elsewhere: int = 0
+    continued: dict[int, int] = field(default_factory=dict)
+    """{run id: the finished run at fewer episodes it continues from} (:func:`continue_shorter_runs`)."""
     finished: list[int] = field(default_factory=list)
     failed: dict[int, str] = field(default_factory=dict)
     interrupted: bool = False
@@ -191,7 +222,7 @@ def run_experiment(
         rows = writer.register(experiment, experiment.runs(), task_facts)
         summary.total = len(rows)
         claim = writer.claim(rows, owner_id(), options.retry_failed)
-        claimed = claim.runs
+        claimed, summary.continued = continue_shorter_runs(writer, claim.runs, storage, options.file_prefix)
         summary.trained = [r.run_id for r in claimed]
         summary.skipped_finished, summary.skipped_failed = claim.skipped_finished, claim.skipped_failed
         summary.busy_elsewhere = claim.busy_elsewhere
