@@ -199,6 +199,102 @@ def gains_diagnosis(runs, episodes: int) -> str:
         f"Vanilla, its k_d with k_p held at {best.k_p:g}": (GainsHeld(plain, k_p=best.k_p), "vanilla", {})})
 
 
+class Recorded:
+    """A policy under test that keeps every observation it saw and the action it chose."""
+
+    def __init__(self, act) -> None:
+        self.act, self.seen = act, []
+
+    def __call__(self, obs):
+        import numpy as np
+
+        action = self.act(obs)
+        self.seen.append((np.array(obs, dtype=np.float32), np.array(action, dtype=np.float32)))
+        return action
+
+    def __getattr__(self, name: str):
+        return getattr(self.act, name)
+
+
+def share_towards(grad, gain, target: float, step: float) -> float:
+    """% of the axis-steps more than one ``step`` from ``target`` where the gradient of Q with respect to that gain's
+    action points towards ``target`` (a positive action raises the gain)."""
+    import numpy as np
+
+    away = np.abs(gain - target) > step
+    return float(100 * (np.sign(grad[away]) == np.sign(target - gain[away])).mean()) if away.any() else float("nan")
+
+
+def critic_view(learner, seen) -> dict[str, float]:
+    """Member 0's critic along recorded (observation, action) pairs: min_i Q_i of the policy's actions, how much
+    higher it rates the same actions with the k_d (or k_p) part replaced by the step towards the best constant's
+    gain, and the share of axis-steps where ∂Q/∂a of that gain points towards it (:func:`share_towards`)."""
+    import numpy as np
+    import torch
+
+    from slackrl.tasks.impedance import KD_MAX, KP_MAX, OBS_LAYOUT, STEP_FRACTION
+    from slackrl.tasks.schedules import BEST_CONSTANT as best
+    from slackrl.tasks.schedules import action_towards
+
+    obs = np.array([o for o, _ in seen])
+    own = np.array([a for _, a in seen])
+    towards = np.array([action_towards(o, best.k_p, best.k_d) for o in obs], dtype=np.float32)
+    s = torch.as_tensor(obs)[None]
+    a = torch.as_tensor(own)[None].requires_grad_()
+    q = learner.critic(s, a).min(dim=1).values
+    (grad,) = torch.autograd.grad(q.sum(), a)
+    grad = grad[0].numpy()
+    view = {"Q of its action": float(q.detach().mean())}
+    for name, part, target, scale in (("k_d", slice(3, 6), best.k_d, KD_MAX), ("k_p", slice(0, 3), best.k_p, KP_MAX)):
+        swapped = own.copy()
+        swapped[:, part] = towards[:, part]
+        with torch.no_grad():
+            gain_q = (learner.critic(s, torch.as_tensor(swapped)[None]).min(dim=1).values - q)[0].numpy()
+        gain = obs[:, OBS_LAYOUT[name]] * scale
+        view[f"{name}: Q gain of the step towards {target:g}"] = float(gain_q.mean())
+        view[f"{name}: % of steps it rates higher"] = float(100 * (gain_q > 0).mean())
+        view[f"{name}: % of axis-steps ∂Q/∂a points towards {target:g}"] = share_towards(
+            grad[:, part], gain, target, STEP_FRACTION * scale)
+    return view
+
+
+def critic_diagnosis(runs, episodes: int) -> str:
+    """What the trained critics say of the gains, for runs that kept their final checkpoint (``--keep-checkpoints``):
+    along each policy's own Vanilla test trajectories, :func:`critic_view` of its critics. The gains diagnosis says
+    what holding k_d at the best constant's is worth in the rollouts; a critic that has learnt it rates the step
+    towards that k_d higher than the policy's own action and its gradient points there, and one that agrees with its
+    actor does not. Empty when no run kept its checkpoint."""
+    import numpy as np
+    import torch
+
+    from slackrl.algo.learner import Learner
+    from slackrl.evaluation.episodes import evaluate_act, policy_act
+    from slackrl.train.checkpoint import load_checkpoint, load_learner_member_state
+    from slackrl.train.envs import task_info
+    from slackrl.train.policy import load_policy
+
+    views: dict[str, list[dict[str, float]]] = {}
+    kept = runs[(runs["status"] == "finished") & runs["method"].isin(("sac", "slack")) & runs["checkpoint_path"].notna()]
+    for run in kept.itertuples():
+        saved, policy = load_checkpoint(run.checkpoint_path), load_policy(run.policy_path)
+        info = task_info(policy.task)
+        learner = Learner(policy.config, info.obs_dim, info.act_dim, [int(run.seed)], [run.method])
+        load_learner_member_state(learner, 0, saved.learner)
+        policy.actor.load_state_dict(learner.actor.state_dict())  # the checkpoint's actor, beside its critics
+        recorded = Recorded(policy_act(policy))
+        with torch.no_grad():
+            evaluate_act(recorded, policy.task, int(run.seed), episodes, "vanilla")
+        views.setdefault(run.method, []).append({"episode": saved.episodes, **critic_view(learner, recorded.seen)})
+    if not views:
+        return ""
+    columns = list(next(iter(views.values()))[0])
+    lines = ["| Method | " + " | ".join(columns) + " |", "|---|" + "---|" * len(columns)]
+    for method, rows in views.items():
+        means = [np.nanmean([row[c] for row in rows]) for c in columns]
+        lines.append(f"| {'SAC' if method == 'sac' else 'Proposal'} | " + " | ".join(f"{m:.3g}" for m in means) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def cpu_name() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -210,7 +306,7 @@ def cpu_name() -> str:
 
 
 def section(experiment: str, command: str, budget: str, ours: str, verdict: str, ok: bool, curve: str,
-            gains: str, weight: str) -> str:
+            gains: str, weight: str, critic: str = "") -> str:
     stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     try:
         rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True,
@@ -243,6 +339,11 @@ def section(experiment: str, command: str, budget: str, ours: str, verdict: str,
         "",
         gains.rstrip(),
         "",
+        *(["What the critics say of the gains (runs that kept their final checkpoint; mean over seeds of each run's"
+           " means over the steps of its Vanilla test trajectories, under the checkpoint's actor): min_i Q_i of the"
+           " policy's action, and of the same action with its k_d (k_p) part replaced by the step towards the best"
+           " constant's; and where ∂Q/∂a of that gain points, over the axis-steps more than one step from it:",
+           "", critic.rstrip(), ""] if critic else []),
         "The Weight test, diagnosed (the same trajectories; mean (SD) over seeds × test episodes): the trained policies"
         " again, observing the efforts less the payload's gravity torque J(q)ᵀ(−m g):",
         "",
@@ -285,22 +386,24 @@ def main(argv: list[str] | None = None) -> int:
     experiment = get_experiment(REPO / "experiments.toml", args.experiment)
     test_episodes = args.test_episodes or experiment.test_episodes  # the Vanilla tests' trajectories
     gains = gains_diagnosis(experiment_runs, test_episodes)
+    critic = critic_diagnosis(experiment_runs, test_episodes)
+    critics_block = f"Critics, diagnosed:\n{critic}\n" if critic else ""
     weight = weight_diagnosis(experiment_runs, test_episodes)
     amount = args.episodes or experiment.budget.amount
     unit = "episodes" if args.episodes else experiment.budget.unit
     budget = f"{len(experiment.seeds)} seeds × {amount} {unit} per run, the {experiment.preset} preset"
     print(f"\nOurs:\n{ours}\nThe paper's:\n{PAPER_TABLE_1}\nCurves:\n{curve}\nGains, diagnosed:\n{gains}\n"
-          f"Weight, diagnosed:\n{weight}\n{'PASS' if ok else 'FAIL'}: {verdict}")
+          f"{critics_block}Weight, diagnosed:\n{weight}\n{'PASS' if ok else 'FAIL'}: {verdict}")
     if not args.no_markdown:
         with open(REPO / "docs" / "impedance.md", "a", encoding="utf-8") as handle:
             command = " ".join(["python benchmarks/impedance.py", *(argv if argv is not None else sys.argv[1:])])
-            handle.write("\n" + section(args.experiment, command, budget, ours, verdict, ok, curve, gains, weight))
+            handle.write("\n" + section(args.experiment, command, budget, ours, verdict, ok, curve, gains, weight, critic))
         print("appended to docs/impedance.md")
         from slackrl.report.reproduction import write_kept_block
 
         study = ("## The robot study: Table I in simulation\n\nThe newest `make bench-impedance` entry of "
                  "[docs/impedance.md](docs/impedance.md) (which has the task's design notes and every earlier entry):\n\n")
-        entry = section(args.experiment, command, budget, ours, verdict, ok, curve, gains, weight)
+        entry = section(args.experiment, command, budget, ours, verdict, ok, curve, gains, weight, critic)
         entry = entry.replace("## ", "### ", 1)
         write_kept_block(REPO / "REPRODUCTION.md", study + entry)
         print("and written into REPRODUCTION.md's robot-study section")

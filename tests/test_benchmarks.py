@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import subprocess
 import sys
@@ -251,6 +252,56 @@ def test_the_damping_of_a_traced_episode_is_its_mean_and_its_share_of_axis_steps
     mean, at_bound = damping(episode)
     assert mean == pytest.approx((0.2 + 9.8 + 2 + 2 + 5 + 0.5) / 6)
     assert at_bound == pytest.approx(100 * 2 / 6)
+
+
+def test_the_critic_view_rates_the_step_towards_the_best_damping_by_a_hand_made_critic():
+    from types import SimpleNamespace
+
+    import numpy as np
+    from impedance import critic_view, share_towards
+
+    from slackrl.tasks.impedance import OBS_LAYOUT
+
+    def critic(s, a):  # knows the damping's optimum: Q = -sum over axes of (k_d after the step - 2)^2, k_p ignored
+        k_d_after = s[..., OBS_LAYOUT["k_d"]] * 10 + 0.5 * a[..., 3:]
+        return (-((k_d_after - 2) ** 2).sum(-1))[:, None].expand(-1, 2, -1)
+
+    obs = np.zeros(32, dtype=np.float32)
+    obs[OBS_LAYOUT["k_p"]], obs[OBS_LAYOUT["k_d"]] = 0.5, 0.5  # k_p 50, k_d 5 on every axis
+    own = np.full(6, 0.2, dtype=np.float32)
+    view = critic_view(SimpleNamespace(critic=critic), [(obs, own)])
+    # own: k_d 5 -> 5.1, Q = -3 * 3.1^2 = -28.83; towards 2 (clipped at -1): k_d 4.5, Q = -3 * 2.5^2 = -18.75
+    assert view["Q of its action"] == pytest.approx(-28.83, abs=1e-4)
+    assert view["k_d: Q gain of the step towards 2"] == pytest.approx(10.08, abs=1e-4)
+    assert view["k_d: % of steps it rates higher"] == 100.0
+    assert view["k_d: % of axis-steps ∂Q/∂a points towards 2"] == 100.0  # dQ/da = -(5.1 - 2) < 0, and 2 < 5
+    assert view["k_p: Q gain of the step towards 85"] == 0.0 and view["k_p: % of steps it rates higher"] == 0.0
+    assert view["k_p: % of axis-steps ∂Q/∂a points towards 85"] == 0.0  # a zero gradient points nowhere
+    # axis-steps within one step of the target count for neither side
+    # k_d 1 pushed up: towards 2; 3 pushed up: away; 2.2, within one step of 2, counts for neither side
+    assert share_towards(np.array([[1.0, 1.0, 1.0]]), np.array([[1.0, 3.0, 2.2]]), 2.0, 0.5) == 50.0
+    assert share_towards(np.array([[1.0, -1.0, 1.0]]), np.array([[1.0, 3.0, 2.2]]), 2.0, 0.5) == 100.0
+
+
+def test_the_critic_diagnosis_reads_a_kept_final_checkpoint(tmp_path, one_torch_thread):
+    from impedance import critic_diagnosis
+
+    from slackrl.experiments import Budget, Experiment
+    from slackrl.store import results
+    from slackrl.sweep.scheduler import SweepOptions, run_experiment
+
+    experiment = Experiment("critic", ("ImpedanceM",), ("slack",), (0,), Budget("episodes", 1),
+                            overrides={"hidden": [16], "batch_size": 16, "learning_starts": 900}, test_episodes=1)
+    db = tmp_path / "db.sqlite"
+    run_experiment(experiment, str(db), SweepOptions(workers=1, device="cpu", results_dir=str(tmp_path)))
+    assert critic_diagnosis(results.runs(db), 1) == ""  # nothing kept: nothing to ask
+    run_experiment(dataclasses.replace(experiment, name="kept"), str(db),
+                   SweepOptions(workers=1, device="cpu", results_dir=str(tmp_path), keep_checkpoints=True))
+    (row,) = [line for line in critic_diagnosis(results.runs(db, "kept"), 1).splitlines() if line.startswith("| Pro")]
+    cells = [float(c) for c in row.strip("|").split("|")[1:]]
+    assert cells[0] == 1.0  # the checkpoint of its one episode, its final state
+    assert all(math.isfinite(c) for c in cells)
+    assert all(0.0 <= cells[i] <= 100.0 for i in (3, 4, 6, 7))  # the shares of steps and axis-steps
 
 
 def test_the_clock_keeps_each_runs_first_episode_end_as_its_start_up():
