@@ -225,10 +225,37 @@ def share_towards(grad, gain, target: float, step: float) -> float:
     return float(100 * (np.sign(grad[away]) == np.sign(target - gain[away])).mean()) if away.any() else float("nan")
 
 
-def critic_view(learner, seen) -> dict[str, float]:
-    """Member 0's critic along recorded (observation, action) pairs: min_i Q_i of the policy's actions, how much
-    higher it rates the same actions with the k_d (or k_p) part replaced by the step towards the best constant's
-    gain, and the share of axis-steps where ∂Q/∂a of that gain points towards it (:func:`share_towards`)."""
+def discounted_returns(seen, results, gamma: float, steps_left: int = 500):
+    """The discounted return that followed each recorded step (:class:`Recorded`, episodes of ``results`` one after
+    another), NaN where fewer than ``steps_left`` steps of its episode remained (there the episode's end cuts the sum
+    short). Each step's reward is eq. 14 of the next observation's efforts and positions; the last step's is what the
+    episode's return leaves."""
+    import numpy as np
+
+    from slackrl.tasks.impedance import ERROR_THRESHOLD, OBS_LAYOUT, reward
+
+    out, start = [], 0
+    for result in results:
+        obs = [o for o, _ in seen[start:start + result.length]]
+        start += result.length
+        rewards = [reward(o[OBS_LAYOUT["effort"]], o[OBS_LAYOUT["p_tar"]] * ERROR_THRESHOLD,
+                          o[OBS_LAYOUT["p_obs"]] * ERROR_THRESHOLD) for o in obs[1:]]
+        rewards.append(result.episode_return - sum(rewards))
+        following = np.zeros(len(rewards))
+        running = 0.0
+        for t in reversed(range(len(rewards))):
+            running = rewards[t] + gamma * running
+            following[t] = running
+        following[len(rewards) - steps_left + 1:] = np.nan
+        out.append(following)
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def critic_view(learner, seen, returns) -> dict[str, float]:
+    """Member 0's critic along recorded (observation, action) pairs: min_i Q_i of the policy's actions, beside the
+    discounted ``returns`` that followed them where known (:func:`discounted_returns`); how much higher it rates the
+    same actions with the k_d (or k_p) part replaced by the step towards the best constant's gain, and the share of
+    axis-steps where ∂Q/∂a of that gain points towards it (:func:`share_towards`)."""
     import numpy as np
     import torch
 
@@ -244,7 +271,10 @@ def critic_view(learner, seen) -> dict[str, float]:
     q = learner.critic(s, a).min(dim=1).values
     (grad,) = torch.autograd.grad(q.sum(), a)
     grad = grad[0].numpy()
-    view = {"Q of its action": float(q.detach().mean())}
+    known = ~np.isnan(returns)
+    view = {"Q of its action": float(q.detach().mean()),
+            "Q where the return is known": float(q.detach()[0].numpy()[known].mean()) if known.any() else float("nan"),
+            "discounted return that followed": float(returns[known].mean()) if known.any() else float("nan")}
     for name, part, target, scale in (("k_d", slice(3, 6), best.k_d, KD_MAX), ("k_p", slice(0, 3), best.k_p, KP_MAX)):
         swapped = own.copy()
         swapped[:, part] = towards[:, part]
@@ -283,8 +313,10 @@ def critic_diagnosis(runs, episodes: int) -> str:
         policy.actor.load_state_dict(learner.actor.state_dict())  # the checkpoint's actor, beside its critics
         recorded = Recorded(policy_act(policy))
         with torch.no_grad():
-            evaluate_act(recorded, policy.task, int(run.seed), episodes, "vanilla")
-        views.setdefault(run.method, []).append({"episode": saved.episodes, **critic_view(learner, recorded.seen)})
+            tested = evaluate_act(recorded, policy.task, int(run.seed), episodes, "vanilla")
+        returns = discounted_returns(recorded.seen, tested, policy.config.gamma)
+        views.setdefault(run.method, []).append({"episode": saved.episodes,
+                                                 **critic_view(learner, recorded.seen, returns)})
     if not views:
         return ""
     columns = list(next(iter(views.values()))[0])

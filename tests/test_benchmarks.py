@@ -269,9 +269,11 @@ def test_the_critic_view_rates_the_step_towards_the_best_damping_by_a_hand_made_
     obs = np.zeros(32, dtype=np.float32)
     obs[OBS_LAYOUT["k_p"]], obs[OBS_LAYOUT["k_d"]] = 0.5, 0.5  # k_p 50, k_d 5 on every axis
     own = np.full(6, 0.2, dtype=np.float32)
-    view = critic_view(SimpleNamespace(critic=critic), [(obs, own)])
+    view = critic_view(SimpleNamespace(critic=critic), [(obs, own)], np.array([-20.0]))
     # own: k_d 5 -> 5.1, Q = -3 * 3.1^2 = -28.83; towards 2 (clipped at -1): k_d 4.5, Q = -3 * 2.5^2 = -18.75
     assert view["Q of its action"] == pytest.approx(-28.83, abs=1e-4)
+    assert view["Q where the return is known"] == view["Q of its action"]
+    assert view["discounted return that followed"] == -20.0
     assert view["k_d: Q gain of the step towards 2"] == pytest.approx(10.08, abs=1e-4)
     assert view["k_d: % of steps it rates higher"] == 100.0
     assert view["k_d: % of axis-steps ∂Q/∂a points towards 2"] == 100.0  # dQ/da = -(5.1 - 2) < 0, and 2 < 5
@@ -281,6 +283,23 @@ def test_the_critic_view_rates_the_step_towards_the_best_damping_by_a_hand_made_
     # k_d 1 pushed up: towards 2; 3 pushed up: away; 2.2, within one step of 2, counts for neither side
     assert share_towards(np.array([[1.0, 1.0, 1.0]]), np.array([[1.0, 3.0, 2.2]]), 2.0, 0.5) == 50.0
     assert share_towards(np.array([[1.0, -1.0, 1.0]]), np.array([[1.0, 3.0, 2.2]]), 2.0, 0.5) == 100.0
+
+
+def test_the_return_that_followed_each_step_is_discounted_from_the_next_observations_rewards():
+    from types import SimpleNamespace
+
+    import numpy as np
+    from impedance import discounted_returns
+
+    from slackrl.tasks.impedance import OBS_LAYOUT
+
+    obs = [np.zeros(32, dtype=np.float32) for _ in range(4)]  # no effort, on target: eq. 14 gives exp(0) = 1
+    obs[2][OBS_LAYOUT["p_obs"]] = (1.5, 0.0, 0.0)  # 1.5 thresholds off target after the second step: 1 - 1 = 0
+    seen = [(o, np.zeros(6)) for o in obs] * 2  # the same episode twice
+    episode = SimpleNamespace(length=4, episode_return=3.0)  # rewards 1, 0, 1 and, what that leaves, 1
+    returns = discounted_returns(seen, [episode, episode], gamma=0.5, steps_left=3)
+    expected = [1 + 0 + 0.25 + 0.125, 0 + 0.5 + 0.25, np.nan, np.nan]  # fewer than 3 steps of episode remain
+    np.testing.assert_allclose(returns, expected * 2)
 
 
 def test_the_critic_diagnosis_reads_a_kept_final_checkpoint(tmp_path, one_torch_thread):
@@ -301,7 +320,7 @@ def test_the_critic_diagnosis_reads_a_kept_final_checkpoint(tmp_path, one_torch_
     cells = [float(c) for c in row.strip("|").split("|")[1:]]
     assert cells[0] == 1.0  # the checkpoint of its one episode, its final state
     assert all(math.isfinite(c) for c in cells)
-    assert all(0.0 <= cells[i] <= 100.0 for i in (3, 4, 6, 7))  # the shares of steps and axis-steps
+    assert all(0.0 <= cells[i] <= 100.0 for i in (5, 6, 8, 9))  # the shares of steps and axis-steps
 
 
 def test_the_clock_keeps_each_runs_first_episode_end_as_its_start_up():
