@@ -225,37 +225,40 @@ def share_towards(grad, gain, target: float, step: float) -> float:
     return float(100 * (np.sign(grad[away]) == np.sign(target - gain[away])).mean()) if away.any() else float("nan")
 
 
-def discounted_returns(seen, results, gamma: float, steps_left: int = 500):
+def discounted_returns(seen, results, gamma: float, steps_left: int = 500, bonuses=None):
     """The discounted return that followed each recorded step (:class:`Recorded`, episodes of ``results`` one after
     another), NaN where fewer than ``steps_left`` steps of its episode remained (there the episode's end cuts the sum
     short). Each step's reward is eq. 14 of the next observation's efforts and positions; the last step's is what the
-    episode's return leaves."""
+    episode's return leaves. ``bonuses`` (one per episode) is added to the reward of every step after the first, as the
+    soft value's entropy bonus −α E[ln π] is."""
     import numpy as np
 
     from slackrl.tasks.impedance import ERROR_THRESHOLD, OBS_LAYOUT, reward
 
     out, start = [], 0
-    for result in results:
+    for j, result in enumerate(results):
         obs = [o for o, _ in seen[start:start + result.length]]
         start += result.length
         rewards = [reward(o[OBS_LAYOUT["effort"]], o[OBS_LAYOUT["p_tar"]] * ERROR_THRESHOLD,
                           o[OBS_LAYOUT["p_obs"]] * ERROR_THRESHOLD) for o in obs[1:]]
         rewards.append(result.episode_return - sum(rewards))
+        bonus = 0.0 if bonuses is None else float(bonuses[j])
         following = np.zeros(len(rewards))
         running = 0.0
         for t in reversed(range(len(rewards))):
-            running = rewards[t] + gamma * running
-            following[t] = running
+            following[t] = rewards[t] + gamma * running
+            running = following[t] + bonus
         following[len(rewards) - steps_left + 1:] = np.nan
         out.append(following)
     return np.concatenate(out) if out else np.zeros(0)
 
 
-def critic_view(learner, seen, returns) -> dict[str, float]:
-    """Member 0's critic along recorded (observation, action) pairs: min_i Q_i of the policy's actions, beside the
-    discounted ``returns`` that followed them where known (:func:`discounted_returns`); how much higher it rates the
-    same actions with the k_d (or k_p) part replaced by the step towards the best constant's gain, and the share of
-    axis-steps where ∂Q/∂a of that gain points towards it (:func:`share_towards`)."""
+def critic_view(learner, seen, references) -> dict[str, float]:
+    """Member 0's critic along recorded (observation, action) pairs: min_i Q_i of the policy's actions, beside each of
+    ``references`` ({name: the discounted return that followed each step, NaN where unknown}, :func:`discounted_returns`)
+    over the steps where they are known; how much higher it rates the same actions with the k_d (or k_p) part replaced
+    by the step towards the best constant's gain, and the share of axis-steps where ∂Q/∂a of that gain points towards
+    it (:func:`share_towards`)."""
     import numpy as np
     import torch
 
@@ -271,10 +274,11 @@ def critic_view(learner, seen, returns) -> dict[str, float]:
     q = learner.critic(s, a).min(dim=1).values
     (grad,) = torch.autograd.grad(q.sum(), a)
     grad = grad[0].numpy()
-    known = ~np.isnan(returns)
+    known = ~np.isnan(next(iter(references.values())))
+    q_known = q.detach()[0].numpy()[known]
     view = {"Q of its action": float(q.detach().mean()),
-            "Q where the return is known": float(q.detach()[0].numpy()[known].mean()) if known.any() else float("nan"),
-            "discounted return that followed": float(returns[known].mean()) if known.any() else float("nan")}
+            "Q where the return is known": float(q_known.mean()) if known.any() else float("nan"),
+            **{name: float(values[known].mean()) if known.any() else float("nan") for name, values in references.items()}}
     for name, part, target, scale in (("k_d", slice(3, 6), best.k_d, KD_MAX), ("k_p", slice(0, 3), best.k_p, KP_MAX)):
         swapped = own.copy()
         swapped[:, part] = towards[:, part]
@@ -314,9 +318,13 @@ def critic_diagnosis(runs, episodes: int) -> str:
         recorded = Recorded(policy_act(policy))
         with torch.no_grad():
             tested = evaluate_act(recorded, policy.task, int(run.seed), episodes, "vanilla")
-        returns = discounted_returns(recorded.seen, tested, policy.config.gamma)
+        gamma, alpha = policy.config.gamma, float(learner.alpha()[0])
+        references = {
+            "discounted return that followed": discounted_returns(recorded.seen, tested, gamma),
+            "the same with the entropy bonus −α E[ln π]": discounted_returns(
+                recorded.seen, tested, gamma, bonuses=[-alpha * r.sampled_log_pi for r in tested])}
         views.setdefault(run.method, []).append({"episode": saved.episodes,
-                                                 **critic_view(learner, recorded.seen, returns)})
+                                                 **critic_view(learner, recorded.seen, references)})
     if not views:
         return ""
     columns = list(next(iter(views.values()))[0])
@@ -371,10 +379,13 @@ def section(experiment: str, command: str, budget: str, ours: str, verdict: str,
         "",
         gains.rstrip(),
         "",
-        *(["What the critics say of the gains (runs that kept their final checkpoint; mean over seeds of each run's"
-           " means over the steps of its Vanilla test trajectories, under the checkpoint's actor): min_i Q_i of the"
-           " policy's action, and of the same action with its k_d (k_p) part replaced by the step towards the best"
-           " constant's; and where ∂Q/∂a of that gain points, over the axis-steps more than one step from it:",
+        *(["What the critics say (runs that kept their final checkpoint; mean over seeds of each run's means over the"
+           " steps of its Vanilla test trajectories, under the checkpoint's actor): min_i Q_i of the policy's action"
+           " beside the discounted return that followed it (over the steps with 500 or more of their episode left;"
+           " also with the soft value's entropy bonus, −α times the mean ln π of actions sampled at the visited"
+           " states); how much higher Q rates the same action with its k_d (k_p) part replaced by the step towards"
+           " the best constant's; and where ∂Q/∂a of that gain points, over the axis-steps more than one step from"
+           " it:",
            "", critic.rstrip(), ""] if critic else []),
         "The Weight test, diagnosed (the same trajectories; mean (SD) over seeds × test episodes): the trained policies"
         " again, observing the efforts less the payload's gravity torque J(q)ᵀ(−m g):",

@@ -269,7 +269,7 @@ def test_the_critic_view_rates_the_step_towards_the_best_damping_by_a_hand_made_
     obs = np.zeros(32, dtype=np.float32)
     obs[OBS_LAYOUT["k_p"]], obs[OBS_LAYOUT["k_d"]] = 0.5, 0.5  # k_p 50, k_d 5 on every axis
     own = np.full(6, 0.2, dtype=np.float32)
-    view = critic_view(SimpleNamespace(critic=critic), [(obs, own)], np.array([-20.0]))
+    view = critic_view(SimpleNamespace(critic=critic), [(obs, own)], {"discounted return that followed": np.array([-20.0])})
     # own: k_d 5 -> 5.1, Q = -3 * 3.1^2 = -28.83; towards 2 (clipped at -1): k_d 4.5, Q = -3 * 2.5^2 = -18.75
     assert view["Q of its action"] == pytest.approx(-28.83, abs=1e-4)
     assert view["Q where the return is known"] == view["Q of its action"]
@@ -300,6 +300,10 @@ def test_the_return_that_followed_each_step_is_discounted_from_the_next_observat
     returns = discounted_returns(seen, [episode, episode], gamma=0.5, steps_left=3)
     expected = [1 + 0 + 0.25 + 0.125, 0 + 0.5 + 0.25, np.nan, np.nan]  # fewer than 3 steps of episode remain
     np.testing.assert_allclose(returns, expected * 2)
+    # a bonus of 0.1 on every step after the first: 0.1 (0.5 + 0.25 + 0.125) from the first, 0.1 (0.5 + 0.25) next
+    soft = discounted_returns(seen, [episode, episode], gamma=0.5, steps_left=3, bonuses=[0.1, 0.0])
+    np.testing.assert_allclose(soft[:2], [1.375 + 0.0875, 0.75 + 0.075])
+    np.testing.assert_allclose(soft[4:6], [1.375, 0.75])
 
 
 def test_the_critic_diagnosis_reads_a_kept_final_checkpoint(tmp_path, one_torch_thread):
@@ -320,7 +324,7 @@ def test_the_critic_diagnosis_reads_a_kept_final_checkpoint(tmp_path, one_torch_
     cells = [float(c) for c in row.strip("|").split("|")[1:]]
     assert cells[0] == 1.0  # the checkpoint of its one episode, its final state
     assert all(math.isfinite(c) for c in cells)
-    assert all(0.0 <= cells[i] <= 100.0 for i in (5, 6, 8, 9))  # the shares of steps and axis-steps
+    assert all(0.0 <= cells[i] <= 100.0 for i in (6, 7, 9, 10))  # the shares of steps and axis-steps
 
 
 def test_the_clock_keeps_each_runs_first_episode_end_as_its_start_up():
