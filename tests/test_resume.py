@@ -463,11 +463,12 @@ def test_checkpoints_removed_when_a_run_finishes_unless_kept(tmp_path, one_torch
     assert Path(run["policy_path"]).is_file()
 
     kept = tmp_path / "kept"
-    result = CliRunner().invoke(app, [
+    args = [
         "train", "--task", "Pendulum-v1", "--method", "sac", "--seed", "0", "--episodes", "2", "--experiment", "ck",
         "--set", "hidden=[32, 32]", "--set", "batch_size=32", "--set", "learning_starts=50", "--set", "checkpoint_every=1",
         "--db", str(kept / "db.sqlite"), "--workers", "1", "--device", "cpu", "--quiet", "--keep-checkpoints",
-    ], catch_exceptions=False)
+    ]
+    result = CliRunner().invoke(app, args, catch_exceptions=False)
     assert result.exit_code == 0, result.output
     (run,) = read_runs(kept / "db.sqlite").values()
     assert run["status"] == "finished"
@@ -480,3 +481,11 @@ def test_checkpoints_removed_when_a_run_finishes_unless_kept(tmp_path, one_torch
     assert final.learner["actor"].keys() == policy.keys()
     for name, saved in final.learner["actor"].items():
         torch.testing.assert_close(saved, policy[name][0], rtol=0, atol=0)
+    # the same run at three episodes continues from it, and says so
+    flags = [a for a in args if a != "--keep-checkpoints"]
+    flags[flags.index("--episodes") + 1] = "3"
+    longer = CliRunner().invoke(app, flags, catch_exceptions=False)
+    assert longer.exit_code == 0, longer.output
+    (new_id,) = set(read_runs(kept / "db.sqlite")) - {run["run_id"]}
+    assert f"continued: 1 run(s) from the final checkpoints of the same runs at fewer episodes (run {new_id} from" \
+           f" {run['run_id']})" in " ".join(longer.output.split())

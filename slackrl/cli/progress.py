@@ -150,9 +150,10 @@ class SweepProgress:
             + (f", {summary.busy_elsewhere} being trained by another process" if summary.busy_elsewhere else "")),
             highlight=False,
         )
-        for run_id, twin in summary.continued.items():
-            c.print(labelled(f"run {run_id} continued:", "bold", f"from the final checkpoint of run {twin}, the same run"
-                             " at fewer episodes"), highlight=False)
+        if summary.continued:
+            pairs = ", ".join(f"{run_id} from {twin}" for run_id, twin in summary.continued.items())
+            c.print(labelled("continued:", "bold", f"{len(summary.continued)} run(s) from the final checkpoints of the"
+                             f" same runs at fewer episodes (run {pairs})"), highlight=False)
         for run_id, error in summary.failed.items():
             c.print(labelled(f"run {run_id} failed:", "red", error), highlight=False)
         if summary.interrupted:
