@@ -297,11 +297,12 @@ def critic_diagnosis(runs, episodes: int) -> str:
     along each policy's own Vanilla test trajectories, :func:`critic_view` of its critics. The gains diagnosis says
     what holding k_d at the best constant's is worth in the rollouts; a critic that has learnt it rates the step
     towards that k_d higher than the policy's own action and its gradient points there, and one that agrees with its
-    actor does not. Empty when no run kept its checkpoint."""
+    actor does not. Empty when no run kept a checkpoint that still reads."""
     import numpy as np
     import torch
 
     from slackrl.algo.learner import Learner
+    from slackrl.errors import SlackrlError
     from slackrl.evaluation.episodes import evaluate_act, policy_act
     from slackrl.train.checkpoint import load_checkpoint, load_learner_member_state
     from slackrl.train.envs import task_info
@@ -310,7 +311,12 @@ def critic_diagnosis(runs, episodes: int) -> str:
     views: dict[str, list[dict[str, float]]] = {}
     kept = runs[(runs["status"] == "finished") & runs["method"].isin(("sac", "slack")) & runs["checkpoint_path"].notna()]
     for run in kept.itertuples():
-        saved, policy = load_checkpoint(run.checkpoint_path), load_policy(run.policy_path)
+        try:
+            saved = load_checkpoint(run.checkpoint_path)
+        except SlackrlError as exc:  # deleted or damaged since: that run says nothing
+            print(f"critic diagnosis: run {run.run_id} skipped: {exc}", file=sys.stderr)
+            continue
+        policy = load_policy(run.policy_path)
         info = task_info(policy.task)
         learner = Learner(policy.config, info.obs_dim, info.act_dim, [int(run.seed)], [run.method])
         load_learner_member_state(learner, 0, saved.learner)

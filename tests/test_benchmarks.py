@@ -325,6 +325,9 @@ def test_the_critic_diagnosis_reads_a_kept_final_checkpoint(tmp_path, one_torch_
     assert cells[0] == 1.0  # the checkpoint of its one episode, its final state
     assert all(math.isfinite(c) for c in cells)
     assert all(0.0 <= cells[i] <= 100.0 for i in (6, 7, 9, 10))  # the shares of steps and axis-steps
+    (kept,) = results.runs(db, "kept")["checkpoint_path"]
+    Path(kept).unlink()  # deleted since: the run is skipped, with a word on stderr
+    assert critic_diagnosis(results.runs(db, "kept"), 1) == ""
 
 
 def test_the_clock_keeps_each_runs_first_episode_end_as_its_start_up():
