@@ -444,17 +444,16 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\nOurs:\n{ours}\nThe paper's:\n{PAPER_TABLE_1}\nCurves:\n{curve}\nGains, diagnosed:\n{gains}\n"
           f"{critics_block}Weight, diagnosed:\n{weight}\n{'PASS' if ok else 'FAIL'}: {verdict}")
     if not args.no_markdown:
+        command = " ".join(["python benchmarks/impedance.py", *(argv if argv is not None else sys.argv[1:])])
+        entry = section(args.experiment, command, budget, ours, verdict, ok, curve, gains, weight, critic)
         with open(REPO / "docs" / "impedance.md", "a", encoding="utf-8") as handle:
-            command = " ".join(["python benchmarks/impedance.py", *(argv if argv is not None else sys.argv[1:])])
-            handle.write("\n" + section(args.experiment, command, budget, ours, verdict, ok, curve, gains, weight, critic))
+            handle.write("\n" + entry)
         print("appended to docs/impedance.md")
         from slackrl.report.reproduction import write_kept_block
 
         study = ("## The robot study: Table I in simulation\n\nThe newest `make bench-impedance` entry of "
                  "[docs/impedance.md](docs/impedance.md) (which has the task's design notes and every earlier entry):\n\n")
-        entry = section(args.experiment, command, budget, ours, verdict, ok, curve, gains, weight, critic)
-        entry = entry.replace("## ", "### ", 1)
-        write_kept_block(REPO / "REPRODUCTION.md", study + entry)
+        write_kept_block(REPO / "REPRODUCTION.md", study + entry.replace("## ", "### ", 1))
         print("and written into REPRODUCTION.md's robot-study section")
     return 0 if ok else 1
 
