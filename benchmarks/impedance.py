@@ -11,6 +11,7 @@ rather than training again from the start.
 
     python benchmarks/impedance.py                          # impedance-small, as `make bench-impedance`
     python benchmarks/impedance.py --episodes 2 --test-episodes 2 --no-markdown   # a smoke run of the pipeline
+    python benchmarks/impedance.py --set squash=squareplus --set l2c2=true --db results/variant.db   # a variant
 """
 
 from __future__ import annotations
@@ -401,24 +402,38 @@ def section(experiment: str, command: str, budget: str, ours: str, verdict: str,
     ]) + "\n"
 
 
-def main(argv: list[str] | None = None) -> int:
+def command_line() -> argparse.ArgumentParser:
+    """This script's options."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--experiment", default="impedance-small")
     parser.add_argument("--db", default="results/impedance.db")
     parser.add_argument("--episodes", type=int, help="train this many episodes per run instead of the budget")
     parser.add_argument("--test-episodes", type=int, help="test episodes per condition instead of the experiment's")
     parser.add_argument("--group-size", type=int, help="members per batched group (slackrl train's --group-size)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="train with this config field overridden (slackrl train's --set; repeatable)")
     parser.add_argument("--no-markdown", action="store_true", help="print only; append nothing to docs/impedance.md")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def train_arguments(args: argparse.Namespace) -> list[str]:
+    """`slackrl train`'s options beyond the experiment and the database: the budget, the group size, each --set."""
+    extra = ["--episodes", str(args.episodes)] if args.episodes else []
+    extra += ["--group-size", str(args.group_size)] if args.group_size else []
+    for override in args.set:
+        extra += ["--set", override]
+    return extra
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = command_line().parse_args(argv)
 
     sys.path.insert(0, str(REPO))
     from slackrl import results
     from slackrl.experiments import get_experiment
     from slackrl.report import condition_table
 
-    train_args = ["--episodes", str(args.episodes)] if args.episodes else []
-    train_args += ["--group-size", str(args.group_size)] if args.group_size else []
-    run_cli("train", "-e", args.experiment, "--db", args.db, "--quiet", "--keep-checkpoints", *train_args)
+    run_cli("train", "-e", args.experiment, "--db", args.db, "--quiet", "--keep-checkpoints", *train_arguments(args))
     run_cli("eval", "-e", args.experiment, "--db", args.db, *(["-n", str(args.test_episodes)] if args.test_episodes else []))
     trained = just_trained_config(results.configs(args.db, args.experiment))
     run_cli("report", "-e", args.experiment, "--db", args.db, "--config-hash", trained)
@@ -441,6 +456,7 @@ def main(argv: list[str] | None = None) -> int:
     amount = args.episodes or experiment.budget.amount
     unit = "episodes" if args.episodes else experiment.budget.unit
     budget = f"{len(experiment.seeds)} seeds × {amount} {unit} per run, the {experiment.preset} preset"
+    budget += f" with {', '.join(args.set)}" if args.set else ""
     print(f"\nOurs:\n{ours}\nThe paper's:\n{PAPER_TABLE_1}\nCurves:\n{curve}\nGains, diagnosed:\n{gains}\n"
           f"{critics_block}Weight, diagnosed:\n{weight}\n{'PASS' if ok else 'FAIL'}: {verdict}")
     if not args.no_markdown:

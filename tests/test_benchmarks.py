@@ -182,6 +182,14 @@ def test_an_inductor_option_is_set_from_its_text_and_an_unknown_one_is_refused()
         set_inductor_options(["cpp_wrapper"])
 
 
+def test_the_impedance_check_trains_with_each_config_override_it_is_given():
+    from impedance import command_line, train_arguments
+
+    args = command_line().parse_args(["--episodes", "5", "--set", "squash=squareplus", "--set", "l2c2=true"])
+    assert train_arguments(args) == ["--episodes", "5", "--set", "squash=squareplus", "--set", "l2c2=true"]
+    assert train_arguments(command_line().parse_args(["--group-size", "3"])) == ["--group-size", "3"]
+
+
 def test_the_impedance_check_needs_both_methods_at_the_best_constant_and_says_how_far_each_got():
     import pandas as pd
     from impedance import vanilla_check
