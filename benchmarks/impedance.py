@@ -4,10 +4,11 @@
 Trains, tests and reports an impedance experiment of experiments.toml through the CLI (`slackrl train`,
 `slackrl eval`, `slackrl report`: the commands a user types), then checks that both methods reach the mean return
 of the best scripted constant impedance (:data:`slackrl.tasks.schedules.BEST_CONSTANT`, run on the same Vanilla
-trajectories) in the Vanilla test, prints the Table I it got beside the paper's, and appends both, with
-the verdict, to docs/impedance.md and into REPRODUCTION.md's robot-study section (unless --no-markdown). Reruns train nothing that is already finished; the
-runs keep the checkpoints of their final state (`--keep-checkpoints`), so a rerun at more --episodes continues them
-rather than training again from the start.
+trajectories) in the Vanilla test, prints the Table I it got beside the paper's with its diagnoses (where the
+return is lost, what a short deviation of the damping is worth, what the critics say, the Weight test), and appends
+them, with the verdict, to docs/impedance.md and into REPRODUCTION.md's robot-study section (unless --no-markdown).
+Reruns train nothing that is already finished; the runs keep the checkpoints of their final state
+(`--keep-checkpoints`), so a rerun at more --episodes continues them rather than training again from the start.
 
     python benchmarks/impedance.py                          # impedance-small, as `make bench-impedance`
     python benchmarks/impedance.py --episodes 2 --test-episodes 2 --no-markdown   # a smoke run of the pipeline
@@ -120,10 +121,19 @@ class GainsHeld:
     """A policy under test whose k_p (or k_d) actions are replaced by those that move that gain towards a fixed
     value, the best constant's, on every axis; the other gain stays the policy's own. Run in Vanilla beside the
     policy itself, it splits the return the policy lacks into what its stiffness and what its damping schedule
-    cost. Its log-likelihoods are the wrapped policy's, of its own action (not reported by the diagnosis)."""
+    cost. With ``steps`` (a range of an episode's step indices) only those steps are replaced: a deviation of that
+    many steps, after which the policy's own actions take over again. Its log-likelihoods are the wrapped policy's,
+    of its own action (not reported by the diagnosis)."""
 
-    def __init__(self, act, k_p: float | None = None, k_d: float | None = None) -> None:
-        self.act, self.k_p, self.k_d = act, k_p, k_d
+    def __init__(self, act, k_p: float | None = None, k_d: float | None = None, steps: range | None = None) -> None:
+        self.act, self.k_p, self.k_d, self.steps, self.step = act, k_p, k_d, steps, 0
+
+    def start_episode(self, seed: int) -> None:
+        """Count the episode's steps from 0 again (and tell the wrapped policy, if it listens)."""
+        self.step = 0
+        inner = getattr(self.act, "start_episode", None)
+        if inner is not None:
+            inner(seed)
 
     def __call__(self, obs):
         import numpy as np
@@ -131,6 +141,10 @@ class GainsHeld:
         from slackrl.tasks.schedules import action_towards
 
         action = np.array(self.act(obs), dtype=np.float64)
+        held = self.steps is None or self.step in self.steps
+        self.step += 1
+        if not held:
+            return action
         towards = action_towards(obs, self.k_p or 0.0, self.k_d or 0.0)
         if self.k_p is not None:
             action[:3] = towards[:3]
@@ -198,6 +212,48 @@ def gains_diagnosis(runs, episodes: int) -> str:
         "Vanilla, the policy's own gains": (plain, "vanilla", {}),
         f"Vanilla, its k_p with k_d held at {best.k_d:g}": (GainsHeld(plain, k_d=best.k_d), "vanilla", {}),
         f"Vanilla, its k_d with k_p held at {best.k_p:g}": (GainsHeld(plain, k_p=best.k_p), "vanilla", {})})
+
+
+DEVIATION_STARTS = (250, 500, 750)
+"""Steps of a Vanilla test episode at which the deviation diagnosis moves k_d off the policy's own schedule."""
+DEVIATION_LENGTHS = (1, 16, 100)
+"""Its deviations' lengths in steps: one action; as many as k_d takes from a bound at 10 to 2 (8 / 0.5); two
+seconds."""
+
+
+def deviation_diagnosis(runs, episodes: int, starts=DEVIATION_STARTS, lengths=DEVIATION_LENGTHS) -> str:
+    """What a deviation of a few steps towards the best constant's damping is worth under the policy's own
+    continuation, the comparison policy improvement makes: each trained policy on its Vanilla test trajectories,
+    once as itself and once per start and length with its k_d actions replaced by the step towards the best
+    constant's k_d for that many steps (:class:`GainsHeld` with ``steps``). A trajectory's noise and target do not
+    depend on the gains, so the return's change on the same trajectory is the deviation's whole effect. Per method
+    and length: the mean (SD) over seeds × trajectories × starts of that change, and the share of deviations that
+    raised the return."""
+    import numpy as np
+
+    from slackrl.evaluation.episodes import evaluate_act, policy_act
+    from slackrl.tasks.schedules import BEST_CONSTANT as best
+    from slackrl.train.policy import load_policy
+
+    changes: dict[str, dict[int, list[float]]] = {}
+    for run in runs[(runs["status"] == "finished") & runs["method"].isin(("sac", "slack"))].itertuples():
+        policy = load_policy(run.policy_path)
+        plain = policy_act(policy)
+        own = [r.episode_return for r in evaluate_act(plain, policy.task, int(run.seed), episodes, "vanilla")]
+        for length in lengths:
+            for start in starts:
+                deviated = GainsHeld(plain, k_d=best.k_d, steps=range(start, start + length))
+                tested = evaluate_act(deviated, policy.task, int(run.seed), episodes, "vanilla")
+                changes.setdefault(run.method, {}).setdefault(length, []).extend(
+                    r.episode_return - base for r, base in zip(tested, own))
+    lines = [f"| Method | steps of k_d moved towards {best.k_d:g} | return change [-] | deviations that raised the"
+             " return [%] |", "|---|---|---|---|"]
+    for method, by_length in changes.items():
+        for length, values in by_length.items():
+            change = np.asarray(values)
+            lines.append(f"| {'SAC' if method == 'sac' else 'Proposal'} | {length} | {change.mean():.3f}"
+                         f" ({change.std(ddof=1):.3f}) | {100 * (change > 0).mean():.0f} |")
+    return "\n".join(lines) + "\n"
 
 
 class Recorded:
@@ -353,7 +409,7 @@ def cpu_name() -> str:
 
 
 def section(experiment: str, command: str, budget: str, ours: str, verdict: str, ok: bool, curve: str,
-            gains: str, weight: str, critic: str = "") -> str:
+            gains: str, weight: str, critic: str = "", deviation: str = "") -> str:
     stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     try:
         rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True,
@@ -386,6 +442,12 @@ def section(experiment: str, command: str, budget: str, ours: str, verdict: str,
         "",
         gains.rstrip(),
         "",
+        *(["What a short deviation towards the best constant's damping is worth (the same trajectories; mean (SD) over"
+           f" seeds × test episodes × the starts at steps {', '.join(map(str, DEVIATION_STARTS))}): the change of the"
+           " episode's return when the policy's k_d actions are replaced by the step towards the best constant's k_d"
+           " for that many steps and its own actions take over again, what policy improvement weighs against the"
+           " policy's own continuation:",
+           "", deviation.rstrip(), ""] if deviation else []),
         *(["What the critics say (runs that kept their final checkpoint; mean over seeds of each run's means over the"
            " steps of its Vanilla test trajectories, under the checkpoint's actor): min_i Q_i of the policy's action"
            " beside the discounted return that followed it (over the steps with 500 or more of their episode left;"
@@ -450,6 +512,7 @@ def main(argv: list[str] | None = None) -> int:
     experiment = get_experiment(REPO / "experiments.toml", args.experiment)
     test_episodes = args.test_episodes or experiment.test_episodes  # the Vanilla tests' trajectories
     gains = gains_diagnosis(experiment_runs, test_episodes)
+    deviation = deviation_diagnosis(experiment_runs, test_episodes)
     critic = critic_diagnosis(experiment_runs, test_episodes)
     critics_block = f"Critics, diagnosed:\n{critic}\n" if critic else ""
     weight = weight_diagnosis(experiment_runs, test_episodes)
@@ -458,10 +521,10 @@ def main(argv: list[str] | None = None) -> int:
     budget = f"{len(experiment.seeds)} seeds × {amount} {unit} per run, the {experiment.preset} preset"
     budget += f" with {', '.join(args.set)}" if args.set else ""
     print(f"\nOurs:\n{ours}\nThe paper's:\n{PAPER_TABLE_1}\nCurves:\n{curve}\nGains, diagnosed:\n{gains}\n"
-          f"{critics_block}Weight, diagnosed:\n{weight}\n{'PASS' if ok else 'FAIL'}: {verdict}")
+          f"Deviations, diagnosed:\n{deviation}\n{critics_block}Weight, diagnosed:\n{weight}\n{'PASS' if ok else 'FAIL'}: {verdict}")
     if not args.no_markdown:
         command = " ".join(["python benchmarks/impedance.py", *(argv if argv is not None else sys.argv[1:])])
-        entry = section(args.experiment, command, budget, ours, verdict, ok, curve, gains, weight, critic)
+        entry = section(args.experiment, command, budget, ours, verdict, ok, curve, gains, weight, critic, deviation)
         with open(REPO / "docs" / "impedance.md", "a", encoding="utf-8") as handle:
             handle.write("\n" + entry)
         print("appended to docs/impedance.md")

@@ -229,6 +229,33 @@ def test_holding_one_gain_replaces_only_its_three_actions_with_the_step_towards_
     assert GainsHeld(Policy(), k_d=2.0).log_prob(None) == -1.5  # scored by the wrapped policy
 
 
+def test_a_deviation_replaces_the_damping_actions_of_its_window_only_and_starts_again_each_episode():
+    import numpy as np
+    from impedance import GainsHeld
+
+    from slackrl.tasks.impedance import OBS_LAYOUT
+
+    class Policy:
+        def __init__(self):
+            self.seeds = []
+
+        def __call__(self, obs):
+            return np.full(6, 0.25)
+
+        def start_episode(self, seed):
+            self.seeds.append(seed)
+
+    obs = np.zeros(32)
+    obs[OBS_LAYOUT["k_p"]], obs[OBS_LAYOUT["k_d"]] = 0.5, 0.5  # k_d 5: the step towards 2 is clipped at -1
+    own, towards = [0.25] * 6, [0.25] * 3 + [-1.0] * 3
+    inner = Policy()
+    deviated = GainsHeld(inner, k_d=2.0, steps=range(1, 3))
+    for episode_seed in (7, 8):
+        deviated.start_episode(episode_seed)
+        assert [list(deviated(obs)) for _ in range(4)] == [own, towards, towards, own]
+    assert inner.seeds == [7, 8]  # the wrapped policy hears of each episode too
+
+
 def test_the_worker_memory_breakdown_reads_each_stage_of_a_fresh_worker():
     from worker_memory import table
 
@@ -336,6 +363,29 @@ def test_the_critic_diagnosis_reads_a_kept_final_checkpoint(tmp_path, one_torch_
     (kept,) = results.runs(db, "kept")["checkpoint_path"]
     Path(kept).unlink()  # deleted since: the run is skipped, with a word on stderr
     assert critic_diagnosis(results.runs(db, "kept"), 1) == ""
+
+
+def test_a_deviation_of_no_steps_changes_nothing_and_one_of_the_whole_episode_is_the_held_damping(
+        tmp_path, one_torch_thread):
+    from impedance import deviation_diagnosis, gains_diagnosis
+
+    from slackrl.experiments import Budget, Experiment
+    from slackrl.store import results
+    from slackrl.sweep.scheduler import SweepOptions, run_experiment
+
+    experiment = Experiment("deviation", ("ImpedanceM",), ("slack",), (0,), Budget("episodes", 1),
+                            overrides={"hidden": [16], "batch_size": 16, "learning_starts": 900}, test_episodes=2)
+    db = tmp_path / "db.sqlite"
+    run_experiment(experiment, str(db), SweepOptions(workers=1, device="cpu", results_dir=str(tmp_path)))
+    runs = results.runs(db)
+
+    def returns(table: str) -> list[float]:  # each row's first mean, after the method and the variant
+        return [float(line.split("|")[3].split()[0]) for line in table.splitlines() if line.startswith("| Pro")]
+
+    none, whole = returns(deviation_diagnosis(runs, 2, starts=(0,), lengths=(0, 1000)))
+    assert none == 0.0  # the same trajectory step for step: noise and target do not depend on the gains
+    own, held_k_d, _ = returns(gains_diagnosis(runs, 2))  # the damping held for the whole episode, another way
+    assert whole == pytest.approx(held_k_d - own, abs=0.011)
 
 
 def test_the_clock_keeps_each_runs_first_episode_end_as_its_start_up():
