@@ -168,6 +168,11 @@ def damping(result) -> tuple[float, float]:
     return float(k_d.mean()), float(100 * ((k_d < near) | (k_d > KD_MAX - near)).mean())
 
 
+def trained_runs(runs):
+    """The finished runs of the two trained methods (no Fixed baseline, no failed run)."""
+    return runs[(runs["status"] == "finished") & runs["method"].isin(("sac", "slack"))]
+
+
 def variants_table(runs, episodes: int, variants) -> str:
     """Per method, the mean (SD) over seeds × episodes of return, exceedance and effort of each variant of the
     trained policies, with their damping (:func:`damping`); ``variants(act)`` maps a variant's name to its (act, test
@@ -178,7 +183,7 @@ def variants_table(runs, episodes: int, variants) -> str:
     from slackrl.train.policy import load_policy
 
     rows: dict[str, dict[str, list[tuple[float, ...]]]] = {}
-    for run in runs[(runs["status"] == "finished") & runs["method"].isin(("sac", "slack"))].itertuples():
+    for run in trained_runs(runs).itertuples():
         policy = load_policy(run.policy_path)
         for name, (act, kind, kwargs) in variants(policy_act(policy)).items():
             results = evaluate_act(act, policy.task, int(run.seed), episodes, kind, env_kwargs=kwargs, traced=episodes)
@@ -236,7 +241,7 @@ def deviation_diagnosis(runs, episodes: int, starts=DEVIATION_STARTS, lengths=DE
     from slackrl.train.policy import load_policy
 
     changes: dict[str, dict[int, list[float]]] = {}
-    for run in runs[(runs["status"] == "finished") & runs["method"].isin(("sac", "slack"))].itertuples():
+    for run in trained_runs(runs).itertuples():
         policy = load_policy(run.policy_path)
         plain = policy_act(policy)
         own = [r.episode_return for r in evaluate_act(plain, policy.task, int(run.seed), episodes, "vanilla")]
@@ -366,7 +371,8 @@ def critic_diagnosis(runs, episodes: int) -> str:
     from slackrl.train.policy import load_policy
 
     views: dict[str, list[dict[str, float]]] = {}
-    kept = runs[(runs["status"] == "finished") & runs["method"].isin(("sac", "slack")) & runs["checkpoint_path"].notna()]
+    finished = trained_runs(runs)
+    kept = finished[finished["checkpoint_path"].notna()]
     for run in kept.itertuples():
         try:
             saved = load_checkpoint(run.checkpoint_path)
