@@ -168,6 +168,11 @@ def damping(result) -> tuple[float, float]:
     return float(k_d.mean()), float(100 * ((k_d < near) | (k_d > KD_MAX - near)).mean())
 
 
+def method_label(method: str) -> str:
+    """A trained method's name in the diagnoses' tables, as Table I writes it."""
+    return "SAC" if method == "sac" else "Proposal"
+
+
 def trained_runs(runs):
     """The finished runs of the two trained methods (no Fixed baseline, no failed run)."""
     return runs[(runs["status"] == "finished") & runs["method"].isin(("sac", "slack"))]
@@ -194,7 +199,7 @@ def variants_table(runs, episodes: int, variants) -> str:
     for method, cases in rows.items():
         for name, values in cases.items():
             cells = " | ".join(f"{col.mean():.2f} ({col.std(ddof=1):.2f})" for col in np.asarray(values).T)
-            lines.append(f"| {'SAC' if method == 'sac' else 'Proposal'} | {name} | {cells} |")
+            lines.append(f"| {method_label(method)} | {name} | {cells} |")
     return "\n".join(lines) + "\n"
 
 
@@ -256,7 +261,7 @@ def deviation_diagnosis(runs, episodes: int, starts=DEVIATION_STARTS, lengths=DE
     for method, by_length in changes.items():
         for length, values in by_length.items():
             change = np.asarray(values)
-            lines.append(f"| {'SAC' if method == 'sac' else 'Proposal'} | {length} | {change.mean():.3f}"
+            lines.append(f"| {method_label(method)} | {length} | {change.mean():.3f}"
                          f" ({change.std(ddof=1):.3f}) | {100 * (change > 0).mean():.0f} |")
     return "\n".join(lines) + "\n"
 
@@ -400,7 +405,7 @@ def critic_diagnosis(runs, episodes: int) -> str:
     lines = ["| Method | " + " | ".join(columns) + " |", "|---|" + "---|" * len(columns)]
     for method, rows in views.items():
         means = [np.nanmean([row[c] for row in rows]) for c in columns]
-        lines.append(f"| {'SAC' if method == 'sac' else 'Proposal'} | " + " | ".join(f"{m:.3g}" for m in means) + " |")
+        lines.append(f"| {method_label(method)} | " + " | ".join(f"{m:.3g}" for m in means) + " |")
     return "\n".join(lines) + "\n"
 
 
