@@ -76,6 +76,7 @@ def sb3_train(args: argparse.Namespace) -> dict:
     import torch
     from stable_baselines3 import SAC
     from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.logger import Logger
 
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -93,6 +94,7 @@ def sb3_train(args: argparse.Namespace) -> dict:
                 learning_starts=cfg.learning_starts, batch_size=cfg.batch_size, tau=cfg.tau, gamma=cfg.gamma,
                 train_freq=1, gradient_steps=cfg.gradient_steps, ent_coef="auto", target_entropy="auto",
                 policy_kwargs={"net_arch": list(cfg.hidden)}, seed=args.seed, device="cpu", verbose=0)
+    model.set_logger(Logger(folder=None, output_formats=[]))  # SB3's own would leave a folder in the temp dir
     model.learn(total_timesteps=win.end, callback=Stamp())
     rb = model.replay_buffer
     buffers = sum(getattr(rb, k).nbytes for k in ("observations", "next_observations", "actions", "rewards", "dones",

@@ -77,9 +77,12 @@ def test_slackrl_perturbed_tests_are_the_wrapper_protocol():
 @pytest.fixture(scope="module")
 def sb3_model(tmp_path_factory):
     sb3 = pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.logger import Logger
+
     path = tmp_path_factory.mktemp("sb3") / "sac.zip"
     model = sb3.SAC("MlpPolicy", gym.make("Pendulum-v1"), learning_starts=50, batch_size=16, seed=0,
                     policy_kwargs={"net_arch": [16, 16]}, verbose=0)
+    model.set_logger(Logger(folder=None, output_formats=[]))  # SB3's own would leave a folder in the temp dir
     model.learn(150)
     model.save(path)
     return path, sb3.SAC.load(path, device="cpu")
