@@ -63,6 +63,11 @@ def best_constant_return(tests) -> float:
     return evaluate([BEST_CONSTANT], seeds)[0]["return"]
 
 
+def method_label(method: str) -> str:
+    """A trained method's name in the diagnoses' tables, as Table I writes it."""
+    return "SAC" if method == "sac" else "Proposal"
+
+
 def vanilla_check(table, best_constant: float) -> tuple[bool, str]:
     """Whether SAC and the proposal both reach the best constant impedance's mean return in the Vanilla test, and
     the numbers, with the share of the distance from Fixed to the best constant each method covers."""
@@ -72,8 +77,7 @@ def vanilla_check(table, best_constant: float) -> tuple[bool, str]:
         return False, f"no Vanilla tests of {', '.join(missing)}"
     ok = bool(vanilla["sac"] >= best_constant and vanilla["slack"] >= best_constant)
     gap = best_constant - vanilla["fixed"]
-    closed = ", ".join(f"{name} {(vanilla[m] - vanilla['fixed']) / gap:.0%}" for m, name in (("sac", "SAC"),
-                                                                                          ("slack", "Proposal")))
+    closed = ", ".join(f"{method_label(m)} {(vanilla[m] - vanilla['fixed']) / gap:.0%}" for m in ("sac", "slack"))
     return ok, (f"Vanilla return: best constant impedance {best_constant:.2f}, Fixed {vanilla['fixed']:.2f}, SAC"
                 f" {vanilla['sac']:.2f}, Proposal {vanilla['slack']:.2f}; of the gap from Fixed to the best constant"
                 f" they close {closed}")
@@ -166,11 +170,6 @@ def damping(result) -> tuple[float, float]:
     k_d = np.array([result.trace[f"k_d_{axis}"] for axis in "xyz"])
     near = STEP_FRACTION * KD_MAX
     return float(k_d.mean()), float(100 * ((k_d < near) | (k_d > KD_MAX - near)).mean())
-
-
-def method_label(method: str) -> str:
-    """A trained method's name in the diagnoses' tables, as Table I writes it."""
-    return "SAC" if method == "sac" else "Proposal"
 
 
 def trained_runs(runs):
