@@ -338,8 +338,8 @@ def critic_view(learner, seen, references) -> dict[str, float]:
     s = torch.as_tensor(obs)[None]
     a = torch.as_tensor(own)[None].requires_grad_()
     q = learner.critic(s, a).min(dim=1).values
-    (grad,) = torch.autograd.grad(q.sum(), a)
-    grad = grad[0].numpy()
+    (grad_tensor,) = torch.autograd.grad(q.sum(), a)
+    grad = grad_tensor[0].numpy()
     known = ~np.isnan(next(iter(references.values())))
     q_known = q.detach()[0].numpy()[known]
     view = {"Q of its action": float(q.detach().mean()),

@@ -26,7 +26,9 @@ KD_GRID = (1.0, 2.0, 3.0, 5.0, 10.0)
 
 
 class Schedule(Protocol):
-    name: str
+    @property
+    def name(self) -> str:
+        """What the schedule does, in words (a table's row label)."""
 
     def gains(self, obs: np.ndarray) -> tuple[float, float]:
         """The k_p (N/m) and k_d (N s/m) wanted on every axis, given the observation."""
