@@ -51,6 +51,10 @@ class TrainConfig:
     """Env steps of uniformly random actions before the first gradient step."""
     gradient_steps: int = 1
     """Gradient steps per env step once learning has started."""
+    n_step: int = 1
+    """Steps of the critics' TD target: 1 is SAC's eq. (5); n > 1 bootstraps from s_{t+n} with γ^n after the n rewards
+    in between (fewer at an episode's end), without their entropy bonuses or an off-policy correction
+    (:mod:`slackrl.algo.buffer`). Not with L2C2, whose neighbourhood lies between s and the next state."""
     init_alpha: float = 1.0
     """Initial temperature α."""
     target_entropy: float | None = None
@@ -134,6 +138,8 @@ class TrainConfig:
             (len(self.hidden) > 0 and all(h > 0 for h in self.hidden), "hidden", "a non-empty list of positive integers"),
             (self.learning_starts >= 0, "learning_starts", "an integer ≥ 0"),
             (self.gradient_steps > 0, "gradient_steps", "a positive integer"),
+            (0 < self.n_step <= 1000, "n_step", "an integer in [1, 1000]"),
+            (self.n_step == 1 or not self.l2c2, "n_step", "1 with l2c2 on (its s̄ lies between s and the next state)"),
             (self.init_alpha > 0, "init_alpha", "a positive number"),
             (self.target_entropy is None or math.isfinite(self.target_entropy), "target_entropy", "a finite number"),
             (0 <= self.target_entropy_fraction <= 1, "target_entropy_fraction", "a number in [0, 1]"),

@@ -57,6 +57,7 @@ class Release(NamedTuple):
 
 
 FIELDS_ADDED_AT_DEFAULTS: tuple[Release, ...] = (
+    Release({"n_step": 1}, {}),
     Release({"adaterm_beta_dof": 0.9, "catsoft_beta_dof": 0.9, "l2c2_policy_distance": "kl", "compile": "off"}, {},
             changed_when={"optimizer": ("adaterm",), "target_update": ("at-soft", "cat-soft")},
             acts_only_when={"l2c2_policy_distance": ("l2c2", (True,)), "adaterm_beta_dof": ("optimizer", ("adaterm",)),
@@ -66,7 +67,8 @@ FIELDS_ADDED_AT_DEFAULTS: tuple[Release, ...] = (
     Release({"catsoft_consolidation": 1.0, "l2c2": False, "l2c2_sigma": 1.0, "l2c2_lambda_max": 1.0, "l2c2_lambda_min": 0.1,
              "l2c2_critic_scale": 0.1}, {"perturb_squash": "tanh"}),
 )
-"""Each earlier release of slackrl, newest first. Newest: AdaTerm's and AT-/CAT-soft's ν rates (ν was kept in the
+"""Each earlier release of slackrl, newest first. Newest: the critics' n-step targets (every target was one-step).
+Before that: AdaTerm's and AT-/CAT-soft's ν rates (ν was kept in the
 parameters' dtype then, so in float32 it never moved: runs of those rules are not this release's) and L2C2's
 policy distance (the KL then; it acts only with l2c2 on), and ``compile`` (every update was eager). Before that:
 discrete actions' target_entropy_fraction (Box runs, the only ones before, never read it) and AT-soft's/CAT-soft's catsoft_sigma2_init, whose rule started σ² at the first

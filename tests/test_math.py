@@ -166,6 +166,9 @@ def test_td_target_truncation_bootstraps_termination_does_not():
     y = td_target(rew, torch.tensor([[0.0, 1.0]]), next_q, next_log_pi, alpha, 0.9)
     # not terminated (a truncation is stored as 0): 1 + 0.9 (10 − 0.5·2) = 9.1; terminated: 1
     torch.testing.assert_close(y, torch.tensor([[9.1, 1.0]]))
+    # n-step transitions bring their own discount γ^K: 1 + 0.729 (10 − 0.5·2) = 7.561 for K = 3, 1 + 0.81·9 = 8.29
+    y = td_target(rew, torch.tensor([[0.0, 0.0]]), next_q, next_log_pi, alpha, torch.tensor([[0.729, 0.81]]))
+    torch.testing.assert_close(y, torch.tensor([[7.561, 8.29]]))
 
 
 def test_trainer_stores_truncation_as_not_terminal_and_termination_as_terminal(tiny_config, tmp_path):
@@ -191,6 +194,27 @@ def test_trainer_stores_truncation_as_not_terminal_and_termination_as_terminal(t
     term = trainer.buffer.transitions(0).term.numpy()
     assert len(term) == sum(lengths)
     assert term.sum() == 3 and set(np.flatnonzero(term)) == set(ends)
+
+
+def test_a_run_with_n_step_targets_trains_on_n_step_transitions(tiny_config, tmp_path):
+    import dataclasses
+
+    from slackrl.experiments import Budget
+    from slackrl.records import EpisodeEnded, ListSink
+    from slackrl.train.trainer import GroupSpec, GroupTrainer, MemberSpec
+
+    config = dataclasses.replace(tiny_config, n_step=5, gamma=0.9, learning_starts=300)
+    sink = ListSink()
+    trainer = GroupTrainer(GroupSpec("Pendulum-v1", config, Budget("steps", 400), (MemberSpec(1, "sac", 0),), str(tmp_path)), sink)
+    trainer.run()
+    batch = trainer.buffer.sample(256, [np.random.default_rng(0)], np.ones(1, dtype=bool))
+    assert batch.discount is not None
+    steps = np.log(batch.discount.numpy().ravel().astype(np.float64)) / np.log(0.9)  # K of each transition
+    # Pendulum's episodes are 200 steps: K = 5 but for the 4 steps before the end of an episode or of the stream
+    np.testing.assert_allclose(steps, np.round(steps), atol=1e-5)
+    assert set(np.round(steps).astype(int)) <= {1, 2, 3, 4, 5} and (np.round(steps) == 5).mean() > 0.9
+    episodes = sink.of_type(EpisodeEnded)
+    assert len(episodes) == 2 and np.isfinite(episodes[1].critic_loss)  # the second episode's 100 updates
 
 
 def test_rms_normalise_gradient_matches_finite_differences():

@@ -116,8 +116,22 @@ def test_the_resolved_precision_is_stored_and_shown(tmp_path):
     assert f"auto → {run.precision}" in table.output
 
 
-NU_RELEASE = ("adaterm_beta_dof", "catsoft_beta_dof", "l2c2_policy_distance", "compile")
-"""The fields of the release that kept ν in float64 and gave L2C2 its Hellinger distance."""
+N_STEP_RELEASE = ("n_step",)
+"""The field of the release that gave the critics n-step targets (the newest)."""
+NU_RELEASE = (*N_STEP_RELEASE, "adaterm_beta_dof", "catsoft_beta_dof", "l2c2_policy_distance", "compile")
+"""The fields of the release that kept ν in float64 and gave L2C2 its Hellinger distance, and of those since."""
+
+
+def test_runs_of_the_release_before_n_step_targets_are_adopted_unless_they_set_n_step():
+    """Every run of that release was one-step: its runs are this release's at n_step = 1, and only there."""
+    from slackrl.experiments import config_hash
+
+    base = Experiment("e", ("Pendulum-v1",), ("sac",), (0,), Budget("steps", 10)).runs()[0]
+    for n_step, adopted in ((1, True), (3, False)):
+        spec = dataclasses.replace(base, config=build_config("sb3", {"n_step": n_step}))
+        old = spec.resolved()
+        del old["train"]["n_step"]
+        assert (config_hash(old) in spec.earlier_config_hashes) is adopted, n_step
 
 
 def test_runs_of_the_release_before_float64_nu_are_adopted_only_where_they_train_alike():

@@ -28,13 +28,19 @@ def raw_bytes(capacity: int, obs_dim: int, act_dim: int) -> int:
 
 
 class Batch(NamedTuple):
-    """Transitions, each field (M, B, ·): s, a, r, s' and whether the episode truly terminated at s'."""
+    """Transitions, each field (M, B, ·): s, a, r, s', whether the episode truly terminated at s', and the discount
+    of the bootstrap from s' (None: the run's γ, one-step transitions; γ^K for n-step ones)."""
 
     obs: torch.Tensor
     act: torch.Tensor
     rew: torch.Tensor
     next_obs: torch.Tensor
     term: torch.Tensor
+    discount: torch.Tensor | None = None
+
+    def bootstrap_discount(self, gamma: float) -> float | torch.Tensor:
+        """The discount of each bootstrap: ``gamma`` for one-step transitions, else their own γ^K."""
+        return gamma if self.discount is None else self.discount
 
 
 class ReplayBuffer:
@@ -46,8 +52,14 @@ class ReplayBuffer:
     (uniformly over its valid rows), so a member's minibatches never depend on its group.
     """
 
-    def __init__(self, members: int, capacity: int, obs_dim: int, act_dim: int, device: torch.device | str = "cpu"):
+    def __init__(self, members: int, capacity: int, obs_dim: int, act_dim: int, device: torch.device | str = "cpu",
+                 n_step: int = 1, gamma: float = 0.99):
+        if n_step < 1:
+            raise SlackrlError(f"n_step = {n_step}: expected a positive integer")
         self.members, self.capacity = members, capacity
+        self.n_step = n_step
+        # γ^k for k = 0..n, in float64 then float32 as the rewards are stored
+        self.discounts = torch.tensor([gamma ** k for k in range(n_step + 1)], device=device).float()
         self.slots = ring_slots(capacity)
         self.device = torch.device(device)
         self.obs = torch.empty(members, self.slots, obs_dim, device=self.device)
@@ -107,7 +119,31 @@ class ReplayBuffer:
         idx = np.zeros((self.members, batch_size), dtype=np.int64)
         for m in np.flatnonzero(active):
             idx[m] = self._draw(int(m), batch_size, rngs[int(m)])
+        if self.n_step > 1:
+            return self._gather_n_step(idx)
         return self._gather(self._rows[:, None], torch.as_tensor(idx, device=self.device))
+
+    def _gather_n_step(self, rows: np.ndarray) -> Batch:
+        """The n-step transitions starting at ``rows`` (M, B) of every member: rewards summed with γ^k while row t + k
+        starts a transition of the same episode (a row that starts none ends it: an episode's final row, or the row
+        the open episode writes next) and no step before terminated; s' = s_{t+K}, discount γ^K."""
+        first = self._gather(self._rows[:, None], torch.as_tensor(rows, device=self.device))
+        members = np.arange(self.members)[:, None]
+        ret, term = first.rew, first.term  # copies (advanced indexing), summed into in place
+        steps = torch.ones(rows.shape, dtype=torch.int64, device=self.device)
+        going = first.term == 0
+        for k in range(1, self.n_step):
+            ahead = (rows + k) % self.slots
+            going &= torch.as_tensor(self.valid[members, ahead], device=self.device)
+            at = torch.as_tensor(ahead, device=self.device)
+            rew_k, term_k = self.rew[self._rows[:, None], at], self.term[self._rows[:, None], at]
+            ret += torch.where(going, self.discounts[k] * rew_k, 0.0)
+            term = torch.where(going, term_k, term)
+            steps += going
+            going &= term_k == 0
+        last = (torch.as_tensor(rows, device=self.device) + steps) % self.slots
+        return first._replace(rew=ret, term=term, next_obs=self.obs[self._rows[:, None], last],
+                              discount=self.discounts[steps])
 
     def _gather(self, members: torch.Tensor | int, rows: torch.Tensor) -> Batch:
         """The transitions starting at ``rows`` of ``members`` (any indices torch broadcasts); s' is the next row."""

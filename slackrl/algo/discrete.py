@@ -155,14 +155,14 @@ class DiscreteLearner(Learner):
     def critic_loss(self, batch: Batch, alpha: torch.Tensor,
                     draws: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
         """Per-member critic loss (M,) with the no-gradient TD target; L2C2's weights λ(u) and neighbours s̄ (or None)."""
-        obs, act, rew, next_obs, term = batch
+        obs, act, rew, next_obs, term = batch[:5]
         # Critic target: y = r + γ (1 − terminated) Σ_a π(a|s') [min_i Q̄_i(s', a) − α ln π(a|s')].
         with torch.no_grad():
             next_log_probs = self.actor.log_probs(next_obs)
             next_q = self.critic_target(next_obs).min(dim=1).values
             next_probs = next_log_probs.exp()
             y = td_target(rew, term, (next_probs * next_q).sum(-1), expected_log_pi(next_log_probs), alpha,
-                          self.config.gamma)
+                          batch.bootstrap_discount(self.config.gamma))
         l2c2_weight = obs_bar = None
         if self.l2c2 is None:
             q = stored_action_values(self.critic(obs), act)

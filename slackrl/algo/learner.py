@@ -71,10 +71,11 @@ def make_target_update(config: TrainConfig, online: list[torch.Tensor], target: 
 
 
 def td_target(rew: torch.Tensor, terminated: torch.Tensor, next_q: torch.Tensor, next_log_pi: torch.Tensor,
-              alpha: torch.Tensor, gamma: float) -> torch.Tensor:
+              alpha: torch.Tensor, gamma: float | torch.Tensor) -> torch.Tensor:
     """Eq. (5): y = r + γ (1 − terminated) (min_i Q̄_i(s', a') − α ln π(a'|s')).
 
-    Only a true termination stops bootstrapping; a time-limit truncation is stored as not terminated.
+    Only a true termination stops bootstrapping; a time-limit truncation is stored as not terminated. ``gamma`` may be
+    per transition (M, B): an n-step transition's γ^K, its r the discounted sum of its K rewards.
     """
     return rew + gamma * (1.0 - terminated) * (next_q - alpha[:, None] * next_log_pi)
 
@@ -255,12 +256,13 @@ class Learner:
     def critic_loss(self, batch: Batch, alpha: torch.Tensor,
                     draws: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
         """Per-member critic loss (M,) with the no-gradient TD target; L2C2's weights λ(u) and neighbours s̄ (or None)."""
-        obs, act, rew, next_obs, term = batch
+        obs, act, rew, next_obs, term = batch[:5]
         # Critic target (eq. 5): y = r + γ (1 − terminated) (min_i Q̄_i(s', a') − α ln π(a'|s')).
         with torch.no_grad():
             next_act, next_log_pi = self.actor.sample(next_obs, draws[0])
             next_q = self.critic_target(next_obs, next_act).min(dim=1).values
-            y = td_target(rew, term, next_q, next_log_pi, alpha, self.config.gamma)
+            y = td_target(rew, term, next_q, next_log_pi, alpha,
+                          batch.bootstrap_discount(self.config.gamma))
         l2c2_weight = obs_bar = None
         if self.l2c2 is None:
             q = self.critic(obs, act)

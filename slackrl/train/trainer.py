@@ -133,7 +133,8 @@ class GroupTrainer:
         if self.learner.compile == "on":
             use_compile_cache(spec.storage)
         capacity = buffer_capacity(self.cfg, spec.budget, self.info.max_episode_steps)
-        self.buffer = ReplayBuffer(self.M, capacity, self.info.obs_dim, self.learner.action_width, self.learner.device)
+        self.buffer = ReplayBuffer(self.M, capacity, self.info.obs_dim, self.learner.action_width, self.learner.device,
+                                   n_step=self.cfg.n_step, gamma=self.cfg.gamma)
         self.counters = [MemberCounters() for _ in members]
         self.active = np.ones(self.M, dtype=bool)
         self.envs = [make_env(spec.task) for _ in members]
@@ -159,7 +160,7 @@ class GroupTrainer:
             shaped = self.buffer.sample(self.cfg.batch_size, self.learner.replay_rngs, np.zeros(self.M, dtype=bool))
             # zeros of the batch's shapes: the rows it read may never have been written (the buffer is allocated
             # uninitialised), and a discrete learner's stored actions index its Q-values
-            self.learner.compile_now(Batch(*(torch.zeros_like(t) for t in shaped)))
+            self.learner.compile_now(Batch(*(None if t is None else torch.zeros_like(t) for t in shaped)))
 
     # ----------------------------------------------------------------- setup
     def _start_member(self, j: int, member: MemberSpec) -> None:
