@@ -77,10 +77,10 @@ def vanilla_check(table, best_constant: float) -> tuple[bool, str]:
         return False, f"no Vanilla tests of {', '.join(missing)}"
     ok = bool(vanilla["sac"] >= best_constant and vanilla["slack"] >= best_constant)
     gap = best_constant - vanilla["fixed"]
+    returns = ", ".join(f"{method_label(m)} {vanilla[m]:.2f}" for m in ("sac", "slack"))
     closed = ", ".join(f"{method_label(m)} {(vanilla[m] - vanilla['fixed']) / gap:.0%}" for m in ("sac", "slack"))
-    return ok, (f"Vanilla return: best constant impedance {best_constant:.2f}, Fixed {vanilla['fixed']:.2f}, SAC"
-                f" {vanilla['sac']:.2f}, Proposal {vanilla['slack']:.2f}; of the gap from Fixed to the best constant"
-                f" they close {closed}")
+    return ok, (f"Vanilla return: best constant impedance {best_constant:.2f}, Fixed {vanilla['fixed']:.2f},"
+                f" {returns}; of the gap from Fixed to the best constant they close {closed}")
 
 
 def curves(episodes, every: int = 5) -> str:
@@ -92,7 +92,7 @@ def curves(episodes, every: int = 5) -> str:
                                                                                       "alpha"]].mean()
     lines = ["| Method | Episode | Return (sampled actions) | ln π | α |", "|---|---|---|---|---|"]
     for (method, episode), r in rows.iterrows():
-        lines.append(f"| {method} | {episode} | {r.episode_return:.1f} | {r.log_pi:.2f} | {r.alpha:.3g} |")
+        lines.append(f"| {method_label(method)} | {episode} | {r.episode_return:.1f} | {r.log_pi:.2f} | {r.alpha:.3g} |")
     return "\n".join(lines) + "\n"
 
 

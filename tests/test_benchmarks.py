@@ -199,7 +199,7 @@ def test_the_impedance_check_needs_both_methods_at_the_best_constant_and_says_ho
                              "episode_return_mean": [-54.10, sac, slack, 99.0]})
 
     ok, text = vanilla_check(table(18.00, 27.33), 46.99)  # the 60-episode run: (18 + 54.1) / (46.99 + 54.1) = 71 %
-    assert not ok and "SAC 71%" in text and "Proposal 81%" in text
+    assert not ok and "SAC 71%" in text and "Proposal 81%" in text and "SAC 18.00, Proposal 27.33;" in text
     assert vanilla_check(table(47.0, 50.0), 46.99)[0]
     assert not vanilla_check(table(47.0, 46.0), 46.99)[0]
     ok, text = vanilla_check(table(47.0, 50.0).iloc[[0, 1]], 46.99)
