@@ -127,23 +127,22 @@ class ReplayBuffer:
         """The n-step transitions starting at ``rows`` (M, B) of every member: rewards summed with γ^k while row t + k
         starts a transition of the same episode (a row that starts none ends it: an episode's final row, or the row
         the open episode writes next) and no step before terminated; s' = s_{t+K}, discount γ^K."""
-        first = self._gather(self._rows[:, None], torch.as_tensor(rows, device=self.device))
-        members = np.arange(self.members)[:, None]
-        ret, term = first.rew, first.term  # copies (advanced indexing), summed into in place
-        steps = torch.ones(rows.shape, dtype=torch.int64, device=self.device)
-        going = first.term == 0
+        members, member_rows = self._rows[:, None], np.arange(self.members)[:, None]
+        at = torch.as_tensor(rows, device=self.device)
+        ret, term = self.rew[members, at], self.term[members, at]  # copies (advanced indexing), summed into in place
+        steps = torch.ones_like(at)
+        going = term == 0
         for k in range(1, self.n_step):
             ahead = (rows + k) % self.slots
-            going &= torch.as_tensor(self.valid[members, ahead], device=self.device)
-            at = torch.as_tensor(ahead, device=self.device)
-            rew_k, term_k = self.rew[self._rows[:, None], at], self.term[self._rows[:, None], at]
+            going &= torch.as_tensor(self.valid[member_rows, ahead], device=self.device)
+            at_k = torch.as_tensor(ahead, device=self.device)
+            rew_k, term_k = self.rew[members, at_k], self.term[members, at_k]
             ret += torch.where(going, self.discounts[k] * rew_k, 0.0)
             term = torch.where(going, term_k, term)
             steps += going
             going &= term_k == 0
-        last = (torch.as_tensor(rows, device=self.device) + steps) % self.slots
-        return first._replace(rew=ret, term=term, next_obs=self.obs[self._rows[:, None], last],
-                              discount=self.discounts[steps])
+        return Batch(obs=self.obs[members, at], act=self.act[members, at], rew=ret,
+                     next_obs=self.obs[members, (at + steps) % self.slots], term=term, discount=self.discounts[steps])
 
     def _gather(self, members: torch.Tensor | int, rows: torch.Tensor) -> Batch:
         """The transitions starting at ``rows`` of ``members`` (any indices torch broadcasts); s' is the next row."""
