@@ -6,6 +6,7 @@ import contextlib
 import datetime as dt
 import os
 import sqlite3
+import time
 import urllib.parse
 from pathlib import Path
 from typing import Iterator
@@ -111,7 +112,7 @@ def _open(path: str, label: str, readonly: bool) -> sqlite3.Connection:
             raise DatabasePathError(f"{label} is not a slackrl database (it has tables and no slackrl schema):"
                                     " left unchanged; pass --db a slackrl database or a new file")
         if not readonly and path != ":memory:":
-            conn.execute("PRAGMA journal_mode = WAL")
+            _enable_wal(conn)
             conn.execute("PRAGMA synchronous = NORMAL")
     except sqlite3.DatabaseError as exc:
         text = str(exc)
@@ -121,6 +122,21 @@ def _open(path: str, label: str, readonly: bool) -> sqlite3.Connection:
             raise StoreError(f"{label} cannot be opened for writing: {text}") from None
         raise StoreError(f"{label}: {text}") from None
     return conn
+
+
+def _enable_wal(conn: sqlite3.Connection, timeout_s: float = 30.0) -> None:
+    """Switch the file to WAL, retrying while another connection holds it: SQLite answers a journal-mode change that
+    meets a lock with "database is locked" at once, without calling the busy handler (several drivers opening
+    one new database at the same moment meet this)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            conn.execute("PRAGMA journal_mode = WAL")
+            return
+        except sqlite3.OperationalError as exc:
+            if "locked" not in str(exc) or time.monotonic() > deadline:
+                raise
+            time.sleep(0.01)
 
 
 def _probe_writable(conn: sqlite3.Connection) -> None:
