@@ -143,6 +143,13 @@ def test_n_step_transitions_by_hand_at_truncation_termination_and_the_open_episo
         assert float(batch.act[0, i, 0]) == s  # the first step's action
         seen.add(int(s))
     assert seen == set(expected)
+    # the states in between where the agent acted within the K steps, and their γ^k (zeros past K)
+    between = {0: ([1, 2], [0.5, 0.25]), 1: ([2, 3], [0.5, 0.25]), 2: ([3, 0], [0.5, 0]), 3: ([0, 0], [0, 0]),
+               10: ([11, 0], [0.5, 0]), 11: ([0, 0], [0, 0]), 20: ([21, 0], [0.5, 0]), 21: ([0, 0], [0, 0])}
+    assert batch.between is not None and batch.between.obs.shape == (1, 400, 2, OBS)
+    for i in range(400):
+        states, discounts = between[int(batch.obs[0, i, 0])]
+        assert batch.between.obs[0, i, :, 0].tolist() == states and batch.between.discount[0, i].tolist() == discounts
 
 
 def _n_step_reference(added: list[tuple], ended: list[bool], i: int, n: int, gamma: float) -> tuple:
@@ -153,7 +160,8 @@ def _n_step_reference(added: list[tuple], ended: list[bool], i: int, n: int, gam
         k += 1
         done = added[i + k - 1][4] or ended[i + k - 1] or i + k == len(added) or k == n
         if done:
-            return ret, added[i + k - 1][3], added[i + k - 1][4], gamma ** k
+            between = [(added[i + j][0], gamma ** j) for j in range(1, k)]  # s_{t+j} and γ^j, inside the K steps
+            return ret, added[i + k - 1][3], added[i + k - 1][4], gamma ** k, between
 
 
 def test_n_step_transitions_match_a_walk_over_the_added_stream_after_the_ring_wraps():
@@ -170,8 +178,13 @@ def test_n_step_transitions_match_a_walk_over_the_added_stream_after_the_ring_wr
     for j in range(256):
         i = by_action[batch.act[0, j].numpy().tobytes()]
         assert i >= oldest_kept  # only what the ring still holds
-        ret, next_obs, term, discount = _n_step_reference(added, ended, i, n, gamma)
+        ret, next_obs, term, discount, between = _n_step_reference(added, ended, i, n, gamma)
         np.testing.assert_allclose(float(batch.rew[0, j]), ret, rtol=1e-6, atol=1e-6)
         np.testing.assert_array_equal(batch.next_obs[0, j].numpy(), np.float32(next_obs))
         assert float(batch.term[0, j]) == term
         np.testing.assert_allclose(float(batch.discount[0, j]), discount, rtol=1e-6)
+        assert batch.between is not None
+        for k in range(n - 1):
+            state, weight = between[k] if k < len(between) else (np.zeros(OBS), 0.0)
+            np.testing.assert_array_equal(batch.between.obs[0, j, k].numpy(), np.float32(state))
+            np.testing.assert_allclose(float(batch.between.discount[0, j, k]), weight, rtol=1e-6)

@@ -15,13 +15,14 @@ import numpy as np
 import pytest
 import torch
 
-from slackrl.algo.buffer import Batch
+from slackrl.algo.buffer import Batch, ReplayBuffer
 from slackrl.algo.compiled import elementwise_heavy, resolve_compile
 from slackrl.algo.learner import Learner
 from slackrl.config import build_config
 from slackrl.errors import ConfigError
 from slackrl.records import EpisodeEnded, RunStarted
 from slackrl.train.trainer import MemberSpec
+from tests.helpers import fill_buffer
 from tests.resume_check import check_resume_equals_uninterrupted
 
 # The paper preset (RMSNorm, squareplus, L2C2, AdaTerm, CAT-soft) on tiny networks, Pendulum's shapes (|S| 3, |A| 1).
@@ -202,3 +203,24 @@ def test_bf16_weights_compile_without_graph_breaks(compile_cache):
         got, want = bf16.update(batch, active_at(i)), eager.update(batch, active_at(i))
     assert dict(counters["graph_break"]) == {} and counters["stats"]["unique_graphs"] == 3
     torch.testing.assert_close(got.critic_loss, want.critic_loss, rtol=2e-2, atol=2e-2)  # bf16 matmuls: ~3 digits
+
+
+@pytest.mark.slow
+def test_an_n_step_update_compiles_without_graph_breaks_and_matches_the_eager_one(compile_cache):
+    """n-step batches carry the states in between: one more actor pass inside the compiled critic loss."""
+    import torch._dynamo.utils
+
+    config = {**TINY, "n_step": 3}
+    compiled = Learner(build_config("sb3", {**config, "compile": "on"}), OBS, ACT, SEEDS, METHODS)
+    eager = Learner(build_config("sb3", config), OBS, ACT, SEEDS, METHODS)
+    buffer = ReplayBuffer(len(SEEDS), 500, OBS, ACT, n_step=3, gamma=0.99)
+    for slot, seed in enumerate(SEEDS):
+        fill_buffer(buffer, slot, seed, n=200)
+    counters = torch._dynamo.utils.counters
+    counters.clear()
+    rng = [np.random.default_rng(s) for s in SEEDS]
+    for i in range(6):
+        batch = buffer.sample(8, rng, np.ones(len(SEEDS), dtype=bool))
+        got, want = compiled.update(batch, active_at(i)), eager.update(batch, active_at(i))
+        torch.testing.assert_close(got.critic_loss, want.critic_loss, rtol=1e-4, atol=1e-5)
+    assert dict(counters["graph_break"]) == {} and dict(counters["recompiles"]) == {}

@@ -12,7 +12,7 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from slackrl.algo.buffer import Batch
+from slackrl.algo.buffer import Batch, StatesBetween
 from slackrl.algo.discrete import (
     CategoricalActor,
     DiscreteLearner,
@@ -75,12 +75,12 @@ def test_sampling_inverts_the_cdf():
     assert sample_categorical(log_probs, uniform).tolist() == [0, 0, 1, 1, 2, 2]
 
 
-def _constant_learner(methods: list[str]) -> DiscreteLearner:
+def _constant_learner(methods: list[str], n_step: int = 1) -> DiscreteLearner:
     """A learner whose networks ignore the state: zero weights, so every output is its last layer's bias —
     π = (1/4, 1/2, 1/4), Q1 = (1, 2, 4), Q2 = (2, 1, 5), z(s) = 0 (Δ = Δ̄ · sigmoid(0) = Δ̄ / 2) — and a learning
     rate too small to move them within one update."""
     config = build_config("sb3", {"hidden": [4], "batch_size": 2, "lr": 1e-9, "gamma": 0.9, "init_alpha": 0.5,
-                                   "precision": "fp32"})
+                                   "precision": "fp32", "n_step": n_step})
     learner = DiscreteLearner(config, 2, 3, list(range(len(methods))), methods)
     with torch.no_grad():
         for module in (learner.actor, learner.critic, learner.temperature):
@@ -92,6 +92,24 @@ def _constant_learner(methods: list[str]) -> DiscreteLearner:
         learner.critic.net.out.bias[:, 1, 0] = torch.tensor([2.0, 1.0, 5.0])
         learner.critic_target.load_state_dict(learner.critic.state_dict())
     return learner
+
+
+def test_an_n_step_target_adds_the_entropy_bonus_of_each_state_in_between_by_hand():
+    """n = 3, γ = 0.9, α = 0.5, π = (1/4, 1/2, 1/4) everywhere: each state where the agent acts adds −α Σ π ln π =
+    0.75 ln 2 at its γ^k. The first transition sums K = 3 rewards (r̂ = 1) and bootstraps; the second terminates after
+    K = 2 (r̂ = 2), so one state lies in between and nothing is bootstrapped."""
+    learner = _constant_learner(["sac"], n_step=3)
+    batch = Batch(obs=torch.randn(1, 2, 2), act=torch.full((1, 2, 1), 2.0), rew=torch.tensor([[1.0, 2.0]]),
+                  next_obs=torch.randn(1, 2, 2), term=torch.tensor([[0.0, 1.0]]),
+                  discount=torch.tensor([[0.729, 0.81]]),
+                  between=StatesBetween(torch.randn(1, 2, 2, 2), torch.tensor([[[0.9, 0.81], [0.9, 0.0]]])))
+    out = learner.update(batch, np.ones(1, dtype=bool))
+    # y1 = 1 + 0.75 ln 2 (0.9 + 0.81) + 0.729 (1.75 + 0.75 ln 2) = 1 + 0.888961 + 1.654728; y2 = 2 + 0.75 ln 2 · 0.9
+    y1, y2 = 3.543689, 2.467874
+    # Q1(s, 2) = 4, Q2(s, 2) = 5: the batch mean of Σ_i ½ (y − Q_i)² = ½ (1.164530 + 4.379536)
+    torch.testing.assert_close(out.critic_loss, torch.tensor([2.772033]), rtol=0, atol=1e-5)
+    assert 0.5 * ((0.5 * (y1 - 4) ** 2 + 0.5 * (y1 - 5) ** 2) + (0.5 * (y2 - 4) ** 2 + 0.5 * (y2 - 5) ** 2)) == (
+        pytest.approx(2.772033, abs=1e-5))
 
 
 def test_one_update_of_sac_and_slack_members_matches_hand_computation():

@@ -217,6 +217,40 @@ def test_a_run_with_n_step_targets_trains_on_n_step_transitions(tiny_config, tmp
     assert len(episodes) == 2 and np.isfinite(episodes[1].critic_loss)  # the second episode's 100 updates
 
 
+def test_a_continuous_n_step_target_rates_each_state_in_between_with_its_own_draw():
+    """The batched target (states in between flattened into one pass) against the same target built one state at a
+    time: r̂ − α Σ_k γ^k ln π(ã_k|s_{t+k}) + γ^K (1 − terminated) (min_i Q̄_i(s', a') − α ln π(a'|s'))."""
+    from slackrl.algo.buffer import ReplayBuffer
+    from slackrl.algo.learner import Learner
+    from slackrl.config import build_config
+    from tests.helpers import ACT, OBS, fill_buffer
+
+    config = build_config("sb3", {"hidden": [8], "batch_size": 16, "n_step": 3, "gamma": 0.9, "precision": "fp32"})
+    learner = Learner(config, OBS, ACT, [0, 1], ["sac", "slack"])
+    buffer = ReplayBuffer(2, 1000, OBS, ACT, n_step=3, gamma=0.9)
+    for slot in range(2):
+        fill_buffer(buffer, slot, seed=slot)
+    active = np.ones(2, dtype=bool)
+    batch = buffer.sample(16, learner.replay_rngs, active)
+    assert batch.between is not None and batch.discount is not None
+    assert (batch.between.discount > 0).any() and (batch.between.discount == 0).any()  # ends inside some windows
+    alpha = learner.temperature.alpha() * torch.tensor([1.0, 3.0])  # members of different temperatures
+    draws = learner._update_draws(active, 16)
+    y = learner.soft_target(batch, alpha, draws)
+    expected = batch.rew.clone()
+    noise = draws[-2].view(2, 16, 2, ACT)  # ε of state k of transition b
+    with torch.no_grad():
+        for k in range(2):
+            _, log_pi = learner.actor.sample(batch.between.obs[:, :, k], noise[:, :, k])
+            expected -= alpha[:, None] * batch.between.discount[:, :, k] * log_pi
+        next_act, next_log_pi = learner.actor.sample(batch.next_obs, draws[0])
+        next_q = learner.critic_target(batch.next_obs, next_act).min(dim=1).values
+    expected += batch.discount * (1 - batch.term) * (next_q - alpha[:, None] * next_log_pi)
+    torch.testing.assert_close(y, expected)
+    one_bonus_in_n = td_target(batch.rew, batch.term, next_q, next_log_pi, alpha, batch.discount)
+    assert not torch.allclose(y, one_bonus_in_n)
+
+
 def test_rms_normalise_gradient_matches_finite_differences():
     """The hand-written CPU backward of RMSNorm (with a gain after it) against central differences, in float64."""
     from slackrl.algo.nets import rms_normalise

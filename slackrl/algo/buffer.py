@@ -27,9 +27,20 @@ def raw_bytes(capacity: int, obs_dim: int, act_dim: int) -> int:
 
 
 
+class StatesBetween(NamedTuple):
+    """The states inside n-step transitions, s_{t+1} … s_{t+n−1} (M, B, n − 1, |S|), and the discount γ^k of each
+    (M, B, n − 1), 0 past the K steps a transition sums (its state there is zeros)."""
+
+    obs: torch.Tensor
+    discount: torch.Tensor
+
+
 class Batch(NamedTuple):
     """Transitions, each field (M, B, ·): s, a, r, s', whether the episode truly terminated at s', and the discount
-    of the bootstrap from s' (None: the run's γ, one-step transitions; γ^K for n-step ones)."""
+    of the bootstrap from s' (None: the run's γ, one-step transitions; γ^K for n-step ones).
+
+    n-step transitions also carry the states in between (:class:`StatesBetween`), so the target can add the entropy
+    bonus of acting there."""
 
     obs: torch.Tensor
     act: torch.Tensor
@@ -37,10 +48,18 @@ class Batch(NamedTuple):
     next_obs: torch.Tensor
     term: torch.Tensor
     discount: torch.Tensor | None = None
+    between: StatesBetween | None = None
 
     def bootstrap_discount(self, gamma: float) -> float | torch.Tensor:
         """The discount of each bootstrap: ``gamma`` for one-step transitions, else their own γ^K."""
         return gamma if self.discount is None else self.discount
+
+    def zeros_like(self) -> Batch:
+        """A batch of zeros of this one's shapes (what compiling the update needs, and nothing stored)."""
+        between = None if self.between is None else StatesBetween(*map(torch.zeros_like, self.between))
+        discount = None if self.discount is None else torch.zeros_like(self.discount)
+        obs, act, rew, next_obs, term = map(torch.zeros_like, self[:5])
+        return Batch(obs, act, rew, next_obs, term, discount, between)
 
 
 class ReplayBuffer:
@@ -132,6 +151,7 @@ class ReplayBuffer:
         ret, term = self.rew[members, at], self.term[members, at]  # copies (advanced indexing), summed into in place
         steps = torch.ones_like(at)
         going = term == 0
+        mid_obs, mid_discount = [], []
         for k in range(1, self.n_step):
             ahead = (rows + k) % self.slots
             going &= torch.as_tensor(self.valid[member_rows, ahead], device=self.device)
@@ -140,9 +160,13 @@ class ReplayBuffer:
             ret += torch.where(going, self.discounts[k] * rew_k, 0.0)
             term = torch.where(going, term_k, term)
             steps += going
+            # s_{t+k}, where the agent acted inside the K steps; zeros past them (rows that may hold no state)
+            mid_obs.append(torch.where(going[..., None], self.obs[members, at_k], 0.0))
+            mid_discount.append(torch.where(going, self.discounts[k], 0.0))
             going &= term_k == 0
         return Batch(obs=self.obs[members, at], act=self.act[members, at], rew=ret,
-                     next_obs=self.obs[members, (at + steps) % self.slots], term=term, discount=self.discounts[steps])
+                     next_obs=self.obs[members, (at + steps) % self.slots], term=term, discount=self.discounts[steps],
+                     between=StatesBetween(torch.stack(mid_obs, dim=2), torch.stack(mid_discount, dim=2)))
 
     def _gather(self, members: torch.Tensor | int, rows: torch.Tensor) -> Batch:
         """The transitions starting at ``rows`` of ``members`` (any indices torch broadcasts); s' is the next row."""

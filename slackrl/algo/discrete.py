@@ -40,7 +40,7 @@ import torch
 from torch import nn
 
 from slackrl.algo.buffer import Batch
-from slackrl.algo.learner import Learner, td_target
+from slackrl.algo.learner import Learner, td_target, with_entropy_bonuses
 from slackrl.algo.nets import BatchedMLP, member_draws
 from slackrl.algo.squash import Squash
 
@@ -152,17 +152,24 @@ class DiscreteLearner(Learner):
         """The update's random numbers: L2C2's u (when on); the exact sums over actions need no others."""
         return () if self.l2c2 is None else (self.l2c2.draw(self.update_gens, active, batch, self.obs_dim, self.device),)
 
+    @torch.no_grad()
+    def soft_target(self, batch: Batch, alpha: torch.Tensor, draws: tuple[torch.Tensor, ...]) -> torch.Tensor:
+        """The critics' TD target (M, B): y = r + γ (1 − terminated) Σ_a π(a|s') [min_i Q̄_i(s', a) − α ln π(a|s')],
+        exact over the actions; an n-step batch's r also carries the exact entropy bonuses in between."""
+        rew = batch.rew
+        next_log_probs = self.actor.log_probs(batch.next_obs)
+        next_q = self.critic_target(batch.next_obs).min(dim=1).values
+        if batch.between is not None:
+            between_log_pi = expected_log_pi(self.actor.log_probs(batch.between.obs.flatten(1, 2)))
+            rew = with_entropy_bonuses(rew, batch.between, between_log_pi, alpha)
+        return td_target(rew, batch.term, (next_log_probs.exp() * next_q).sum(-1), expected_log_pi(next_log_probs),
+                         alpha, batch.bootstrap_discount(self.config.gamma))
+
     def critic_loss(self, batch: Batch, alpha: torch.Tensor,
                     draws: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
         """Per-member critic loss (M,) with the no-gradient TD target; L2C2's weights λ(u) and neighbours s̄ (or None)."""
-        obs, act, rew, next_obs, term = batch[:5]
-        # Critic target: y = r + γ (1 − terminated) Σ_a π(a|s') [min_i Q̄_i(s', a) − α ln π(a|s')].
-        with torch.no_grad():
-            next_log_probs = self.actor.log_probs(next_obs)
-            next_q = self.critic_target(next_obs).min(dim=1).values
-            next_probs = next_log_probs.exp()
-            y = td_target(rew, term, (next_probs * next_q).sum(-1), expected_log_pi(next_log_probs), alpha,
-                          batch.bootstrap_discount(self.config.gamma))
+        obs, act, next_obs = batch.obs, batch.act, batch.next_obs
+        y = self.soft_target(batch, alpha, draws)
         l2c2_weight = obs_bar = None
         if self.l2c2 is None:
             q = stored_action_values(self.critic(obs), act)

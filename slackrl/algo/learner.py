@@ -11,7 +11,7 @@ from typing import Any, Callable, Iterable, NamedTuple, Sequence
 import numpy as np
 import torch
 
-from slackrl.algo.buffer import Batch
+from slackrl.algo.buffer import Batch, StatesBetween
 from slackrl.algo.compiled import compile_functions, mark_step, resolve_compile
 from slackrl.algo.l2c2 import L2C2
 from slackrl.algo.nets import Actor, TwinCritic, member_draws, member_generators, set_compute_dtype
@@ -78,6 +78,18 @@ def td_target(rew: torch.Tensor, terminated: torch.Tensor, next_q: torch.Tensor,
     per transition (M, B): an n-step transition's γ^K, its r the discounted sum of its K rewards.
     """
     return rew + gamma * (1.0 - terminated) * (next_q - alpha[:, None] * next_log_pi)
+
+
+def with_entropy_bonuses(rew: torch.Tensor, between: StatesBetween, log_pi: torch.Tensor,
+                         alpha: torch.Tensor) -> torch.Tensor:
+    """An n-step transition's reward sum with the soft value's entropy bonus of each state in between,
+    Σ_k γ^k r_{t+k} − α Σ_{k=1}^{K−1} γ^k ln π(ã_k|s_{t+k}), from ``log_pi`` (M, B·(n − 1)) at ``between.obs``.
+
+    ã_k is the current policy's (a fresh sample, or the exact expectation over a discrete policy), as at the bootstrap
+    state, so the target is the soft (maximum-entropy) return along the stored states rather than a return that
+    keeps one entropy bonus in n.
+    """
+    return rew - alpha[:, None] * (between.discount * log_pi.view_as(between.discount)).sum(-1)
 
 
 class Learner:
@@ -239,10 +251,13 @@ class Learner:
 
     def _update_draws(self, active: np.ndarray, batch: int) -> tuple[torch.Tensor, ...]:
         """The update's random numbers, in the order the update consumes them from each member's update stream:
-        ε for a' ~ π(·|s'), L2C2's u (when on), ε for a ~ π(·|s)."""
+        ε for a' ~ π(·|s'), L2C2's u (when on), ε for the actions at the n − 1 states inside an n-step transition
+        (n > 1), ε for a ~ π(·|s)."""
         next_noise = self._noise(self.update_gens, active, batch)
         u = () if self.l2c2 is None else (self.l2c2.draw(self.update_gens, active, batch, self.obs_dim, self.device),)
-        return (next_noise, *u, self._noise(self.update_gens, active, batch))
+        n_between = self.config.n_step - 1
+        between = (self._noise(self.update_gens, active, batch * n_between),) if n_between else ()
+        return (next_noise, *u, *between, self._noise(self.update_gens, active, batch))
 
     def _without_critic_gradients(self, fn: Callable[..., Any], *args: Any) -> Any:
         """``fn(*args)`` with the critics' parameters not requiring gradients (the actor's loss reads the critics, but
@@ -253,16 +268,23 @@ class Learner:
         finally:
             self.critic.requires_grad_(True)
 
+    @torch.no_grad()
+    def soft_target(self, batch: Batch, alpha: torch.Tensor, draws: tuple[torch.Tensor, ...]) -> torch.Tensor:
+        """The critics' TD target (M, B), eq. (5): y = r + γ (1 − terminated) (min_i Q̄_i(s', a') − α ln π(a'|s')),
+        with a' ~ π(·|s') from ``draws[0]``; an n-step batch's r also carries the entropy bonuses in between."""
+        rew = batch.rew
+        next_act, next_log_pi = self.actor.sample(batch.next_obs, draws[0])
+        next_q = self.critic_target(batch.next_obs, next_act).min(dim=1).values
+        if batch.between is not None:  # the actions at s_{t+1} … s_{t+n−1} from the draws before the last
+            _, between_log_pi = self.actor.sample(batch.between.obs.flatten(1, 2), draws[-2])
+            rew = with_entropy_bonuses(rew, batch.between, between_log_pi, alpha)
+        return td_target(rew, batch.term, next_q, next_log_pi, alpha, batch.bootstrap_discount(self.config.gamma))
+
     def critic_loss(self, batch: Batch, alpha: torch.Tensor,
                     draws: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
         """Per-member critic loss (M,) with the no-gradient TD target; L2C2's weights λ(u) and neighbours s̄ (or None)."""
-        obs, act, rew, next_obs, term = batch[:5]
-        # Critic target (eq. 5): y = r + γ (1 − terminated) (min_i Q̄_i(s', a') − α ln π(a'|s')).
-        with torch.no_grad():
-            next_act, next_log_pi = self.actor.sample(next_obs, draws[0])
-            next_q = self.critic_target(next_obs, next_act).min(dim=1).values
-            y = td_target(rew, term, next_q, next_log_pi, alpha,
-                          batch.bootstrap_discount(self.config.gamma))
+        obs, act, next_obs = batch.obs, batch.act, batch.next_obs
+        y = self.soft_target(batch, alpha, draws)
         l2c2_weight = obs_bar = None
         if self.l2c2 is None:
             q = self.critic(obs, act)

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from slackrl.algo.buffer import Batch, ReplayBuffer
+from slackrl.algo.buffer import ReplayBuffer
 from slackrl.algo.discrete import DiscreteLearner
 from slackrl.algo.learner import Learner
 from slackrl.config import Budget, TrainConfig
@@ -160,7 +160,7 @@ class GroupTrainer:
             shaped = self.buffer.sample(self.cfg.batch_size, self.learner.replay_rngs, np.zeros(self.M, dtype=bool))
             # zeros of the batch's shapes: the rows it read may never have been written (the buffer is allocated
             # uninitialised), and a discrete learner's stored actions index its Q-values
-            self.learner.compile_now(Batch(*(None if t is None else torch.zeros_like(t) for t in shaped)))
+            self.learner.compile_now(shaped.zeros_like())
 
     # ----------------------------------------------------------------- setup
     def _start_member(self, j: int, member: MemberSpec) -> None:
