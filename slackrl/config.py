@@ -53,8 +53,12 @@ class TrainConfig:
     """Gradient steps per env step once learning has started."""
     n_step: int = 1
     """Steps of the critics' TD target: 1 is SAC's eq. (5); n > 1 bootstraps from s_{t+n} with γ^n after the n rewards
-    in between (fewer at an episode's end) and the entropy bonuses of the states in between as the current policy
-    rates them, without an off-policy correction (:mod:`slackrl.algo.buffer`, :func:`slackrl.algo.learner.with_entropy_bonuses`). Not with L2C2, whose neighbourhood lies between s and the next state."""
+    in between (fewer at an episode's end), without an off-policy correction (:mod:`slackrl.algo.buffer`). Not with
+    L2C2, whose neighbourhood lies between s and the next state."""
+    n_step_entropy: bool = True
+    """With n_step > 1, also the entropy bonuses −α γ^k ln π of the states in between, as the current policy rates
+    them (:func:`slackrl.algo.learner.with_entropy_bonuses`): the soft return. False keeps only the bootstrap's, as
+    SAC n-step replays commonly do; its critic then rates a return with one entropy bonus in n."""
     init_alpha: float = 1.0
     """Initial temperature α."""
     target_entropy: float | None = None

@@ -15,7 +15,7 @@ import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping, NamedTuple, Sequence
+from typing import Any, Callable, Container, Iterable, Mapping, NamedTuple, Sequence
 
 from slackrl.conditions import BASELINE_METHOD
 from slackrl.config import (
@@ -41,7 +41,7 @@ class Release(NamedTuple):
     """Test settings added since, likewise."""
     changed_when: Mapping[str, tuple] = {}
     """Field values under which that release trained the same config differently (such runs are not adopted)."""
-    acts_only_when: Mapping[str, tuple[str, tuple]] = {}
+    acts_only_when: Mapping[str, tuple[str, Container[Any]]] = {}
     """An added field that acts only when another field has one of some values: ``{added: (other, values)}``;
     elsewhere it may hold any value and the run still trains as before."""
 
@@ -57,6 +57,7 @@ class Release(NamedTuple):
 
 
 FIELDS_ADDED_AT_DEFAULTS: tuple[Release, ...] = (
+    Release({"n_step_entropy": False}, {}, acts_only_when={"n_step_entropy": ("n_step", range(2, 1001))}),
     Release({"n_step": 1}, {}),
     Release({"adaterm_beta_dof": 0.9, "catsoft_beta_dof": 0.9, "l2c2_policy_distance": "kl", "compile": "off"}, {},
             changed_when={"optimizer": ("adaterm",), "target_update": ("at-soft", "cat-soft")},
@@ -67,8 +68,9 @@ FIELDS_ADDED_AT_DEFAULTS: tuple[Release, ...] = (
     Release({"catsoft_consolidation": 1.0, "l2c2": False, "l2c2_sigma": 1.0, "l2c2_lambda_max": 1.0, "l2c2_lambda_min": 0.1,
              "l2c2_critic_scale": 0.1}, {"perturb_squash": "tanh"}),
 )
-"""Each earlier release of slackrl, newest first. Newest: the critics' n-step targets (every target was one-step).
-Before that: AdaTerm's and AT-/CAT-soft's ν rates (ν was kept in the
+"""Each earlier release of slackrl, newest first. Newest: n-step targets' entropy bonuses in between (that release's
+n-step targets kept only the bootstrap's; the field acts only with n_step > 1). Before that: the critics' n-step
+targets (every target was one-step). Before that: AdaTerm's and AT-/CAT-soft's ν rates (ν was kept in the
 parameters' dtype then, so in float32 it never moved: runs of those rules are not this release's) and L2C2's
 policy distance (the KL then; it acts only with l2c2 on), and ``compile`` (every update was eager). Before that:
 discrete actions' target_entropy_fraction (Box runs, the only ones before, never read it) and AT-soft's/CAT-soft's catsoft_sigma2_init, whose rule started σ² at the first

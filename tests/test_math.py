@@ -219,7 +219,10 @@ def test_a_run_with_n_step_targets_trains_on_n_step_transitions(tiny_config, tmp
 
 def test_a_continuous_n_step_target_rates_each_state_in_between_with_its_own_draw():
     """The batched target (states in between flattened into one pass) against the same target built one state at a
-    time: r̂ − α Σ_k γ^k ln π(ã_k|s_{t+k}) + γ^K (1 − terminated) (min_i Q̄_i(s', a') − α ln π(a'|s'))."""
+    time: r̂ − α Σ_k γ^k ln π(ã_k|s_{t+k}) + γ^K (1 − terminated) (min_i Q̄_i(s', a') − α ln π(a'|s')); and without
+    the bonuses in between (n_step_entropy off), eq. (5)'s form with the n-step r̂ and γ^K."""
+    import dataclasses
+
     from slackrl.algo.buffer import ReplayBuffer
     from slackrl.algo.learner import Learner
     from slackrl.config import build_config
@@ -249,6 +252,16 @@ def test_a_continuous_n_step_target_rates_each_state_in_between_with_its_own_dra
     torch.testing.assert_close(y, expected)
     one_bonus_in_n = td_target(batch.rew, batch.term, next_q, next_log_pi, alpha, batch.discount)
     assert not torch.allclose(y, one_bonus_in_n)
+    # n_step_entropy off: the buffer gathers no states in between, nothing more is drawn, the bootstrap's bonus only
+    without = Learner(dataclasses.replace(config, n_step_entropy=False), OBS, ACT, [0, 1], ["sac", "slack"])
+    plain = ReplayBuffer(2, 1000, OBS, ACT, n_step=3, gamma=0.9, states_between=False)
+    for slot in range(2):
+        fill_buffer(plain, slot, seed=slot)
+    plain_batch = plain.sample(16, without.replay_rngs, active)
+    assert plain_batch.between is None and torch.equal(plain_batch.rew, batch.rew)
+    plain_draws = without._update_draws(active, 16)
+    assert len(plain_draws) == len(draws) - 1 and torch.equal(plain_draws[0], draws[0])
+    torch.testing.assert_close(without.soft_target(plain_batch, alpha, plain_draws), one_bonus_in_n)
 
 
 def test_rms_normalise_gradient_matches_finite_differences():

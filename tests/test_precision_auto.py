@@ -116,8 +116,9 @@ def test_the_resolved_precision_is_stored_and_shown(tmp_path):
     assert f"auto → {run.precision}" in table.output
 
 
-N_STEP_RELEASE = ("n_step",)
-"""The field of the release that gave the critics n-step targets (the newest)."""
+N_STEP_RELEASE = ("n_step_entropy", "n_step")
+"""The fields of the release that gave n-step targets their entropy bonuses in between (the newest), and of the one
+that gave the critics n-step targets."""
 NU_RELEASE = (*N_STEP_RELEASE, "adaterm_beta_dof", "catsoft_beta_dof", "l2c2_policy_distance", "compile")
 """The fields of the release that kept ν in float64 and gave L2C2 its Hellinger distance, and of those since."""
 
@@ -130,8 +131,21 @@ def test_runs_of_the_release_before_n_step_targets_are_adopted_unless_they_set_n
     for n_step, adopted in ((1, True), (3, False)):
         spec = dataclasses.replace(base, config=build_config("sb3", {"n_step": n_step}))
         old = spec.resolved()
-        del old["train"]["n_step"]
+        del old["train"]["n_step"], old["train"]["n_step_entropy"]
         assert (config_hash(old) in spec.earlier_config_hashes) is adopted, n_step
+
+
+def test_n_step_runs_of_the_release_without_the_bonuses_in_between_are_adopted_only_without_them():
+    """That release's n-step targets kept only the bootstrap's entropy bonus: its n_step = 3 runs are this release's
+    with n_step_entropy off, not on; at n_step = 1 the field acts not at all, so either value is that release's run."""
+    from slackrl.experiments import config_hash
+
+    base = Experiment("e", ("Pendulum-v1",), ("sac",), (0,), Budget("steps", 10)).runs()[0]
+    for n_step, entropy, adopted in ((3, False, True), (3, True, False), (1, True, True), (1, False, True)):
+        spec = dataclasses.replace(base, config=build_config("sb3", {"n_step": n_step, "n_step_entropy": entropy}))
+        old = spec.resolved()
+        del old["train"]["n_step_entropy"]
+        assert (config_hash(old) in spec.earlier_config_hashes) is adopted, (n_step, entropy)
 
 
 def test_runs_of_the_release_before_float64_nu_are_adopted_only_where_they_train_alike():

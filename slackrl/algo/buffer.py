@@ -72,11 +72,12 @@ class ReplayBuffer:
     """
 
     def __init__(self, members: int, capacity: int, obs_dim: int, act_dim: int, device: torch.device | str = "cpu",
-                 n_step: int = 1, gamma: float = 0.99):
+                 n_step: int = 1, gamma: float = 0.99, states_between: bool = True):
         if n_step < 1:
             raise SlackrlError(f"n_step = {n_step}: expected a positive integer")
         self.members, self.capacity = members, capacity
         self.n_step = n_step
+        self.states_between = states_between and n_step > 1  # n-step batches carry StatesBetween
         # γ^k for k = 0..n, in float64 then float32 as the rewards are stored
         self.discounts = torch.tensor([gamma ** k for k in range(n_step + 1)], device=device).float()
         self.slots = ring_slots(capacity)
@@ -145,7 +146,8 @@ class ReplayBuffer:
     def _gather_n_step(self, rows: np.ndarray) -> Batch:
         """The n-step transitions starting at ``rows`` (M, B) of every member: rewards summed with γ^k while row t + k
         starts a transition of the same episode (a row that starts none ends it: an episode's final row, or the row
-        the open episode writes next) and no step before terminated; s' = s_{t+K}, discount γ^K."""
+        the open episode writes next) and no step before terminated; s' = s_{t+K}, discount γ^K; with
+        ``states_between``, s_{t+1} … s_{t+n−1} and their γ^k (:class:`StatesBetween`)."""
         members, member_rows = self._rows[:, None], np.arange(self.members)[:, None]
         at = torch.as_tensor(rows, device=self.device)
         ret, term = self.rew[members, at], self.term[members, at]  # copies (advanced indexing), summed into in place
@@ -160,13 +162,14 @@ class ReplayBuffer:
             ret += torch.where(going, self.discounts[k] * rew_k, 0.0)
             term = torch.where(going, term_k, term)
             steps += going
-            # s_{t+k}, where the agent acted inside the K steps; zeros past them (rows that may hold no state)
-            mid_obs.append(torch.where(going[..., None], self.obs[members, at_k], 0.0))
-            mid_discount.append(torch.where(going, self.discounts[k], 0.0))
+            if self.states_between:  # s_{t+k}, where the agent acted inside the K steps; zeros past them
+                mid_obs.append(torch.where(going[..., None], self.obs[members, at_k], 0.0))
+                mid_discount.append(torch.where(going, self.discounts[k], 0.0))
             going &= term_k == 0
+        between = StatesBetween(torch.stack(mid_obs, dim=2), torch.stack(mid_discount, dim=2)) if mid_obs else None
         return Batch(obs=self.obs[members, at], act=self.act[members, at], rew=ret,
                      next_obs=self.obs[members, (at + steps) % self.slots], term=term, discount=self.discounts[steps],
-                     between=StatesBetween(torch.stack(mid_obs, dim=2), torch.stack(mid_discount, dim=2)))
+                     between=between)
 
     def _gather(self, members: torch.Tensor | int, rows: torch.Tensor) -> Batch:
         """The transitions starting at ``rows`` of ``members`` (any indices torch broadcasts); s' is the next row."""

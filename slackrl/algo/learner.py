@@ -252,10 +252,10 @@ class Learner:
     def _update_draws(self, active: np.ndarray, batch: int) -> tuple[torch.Tensor, ...]:
         """The update's random numbers, in the order the update consumes them from each member's update stream:
         ε for a' ~ π(·|s'), L2C2's u (when on), ε for the actions at the n − 1 states inside an n-step transition
-        (n > 1), ε for a ~ π(·|s)."""
+        (n > 1, with n_step_entropy on), ε for a ~ π(·|s)."""
         next_noise = self._noise(self.update_gens, active, batch)
         u = () if self.l2c2 is None else (self.l2c2.draw(self.update_gens, active, batch, self.obs_dim, self.device),)
-        n_between = self.config.n_step - 1
+        n_between = self.config.n_step - 1 if self.config.n_step_entropy else 0
         between = (self._noise(self.update_gens, active, batch * n_between),) if n_between else ()
         return (next_noise, *u, *between, self._noise(self.update_gens, active, batch))
 
@@ -276,6 +276,7 @@ class Learner:
         next_act, next_log_pi = self.actor.sample(batch.next_obs, draws[0])
         next_q = self.critic_target(batch.next_obs, next_act).min(dim=1).values
         if batch.between is not None:  # the actions at s_{t+1} … s_{t+n−1} from the draws before the last
+            assert self.config.n_step_entropy and batch.between.obs.shape[2] == self.config.n_step - 1  # as drawn
             _, between_log_pi = self.actor.sample(batch.between.obs.flatten(1, 2), draws[-2])
             rew = with_entropy_bonuses(rew, batch.between, between_log_pi, alpha)
         return td_target(rew, batch.term, next_q, next_log_pi, alpha, batch.bootstrap_discount(self.config.gamma))

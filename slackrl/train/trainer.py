@@ -134,7 +134,8 @@ class GroupTrainer:
             use_compile_cache(spec.storage)
         capacity = buffer_capacity(self.cfg, spec.budget, self.info.max_episode_steps)
         self.buffer = ReplayBuffer(self.M, capacity, self.info.obs_dim, self.learner.action_width, self.learner.device,
-                                   n_step=self.cfg.n_step, gamma=self.cfg.gamma)
+                                   n_step=self.cfg.n_step, gamma=self.cfg.gamma,
+                                   states_between=self.cfg.n_step_entropy)
         self.counters = [MemberCounters() for _ in members]
         self.active = np.ones(self.M, dtype=bool)
         self.envs = [make_env(spec.task) for _ in members]
