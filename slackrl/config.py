@@ -58,7 +58,8 @@ class TrainConfig:
     n_step_entropy: bool = True
     """With n_step > 1, also the entropy bonuses −α γ^k ln π of the states in between, as the current policy rates
     them (:func:`slackrl.algo.learner.with_entropy_bonuses`): the soft return. False keeps only the bootstrap's, as
-    SAC n-step replays commonly do; its critic then rates a return with one entropy bonus in n."""
+    RLlib's SAC ``n_step`` does (its ``adjust_nstep`` sums the rewards only); its critic then rates a return with one
+    entropy bonus in n."""
     init_alpha: float = 1.0
     """Initial temperature α."""
     target_entropy: float | None = None
