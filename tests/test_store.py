@@ -123,8 +123,11 @@ def test_open_errors(tmp_path):
         connect(folder)
 
 
-def test_concurrent_first_opens_migrate_once(tmp_path):
-    """Two drivers creating the same new database at once: one migrates, the other waits and finds it done."""
+@pytest.mark.parametrize("attempt", range(30))
+def test_concurrent_first_opens_migrate_once(tmp_path, attempt):
+    """Four drivers creating the same new database at once: one migrates, the others wait and find it done. Each
+    attempt is a race; SQLite answers a switch to WAL that meets another connection "database is locked" at once,
+    without its busy handler (about one attempt in sixteen here until the open retried it)."""
     import threading
 
     db = tmp_path / "new.db"
