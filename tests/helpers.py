@@ -46,7 +46,8 @@ def run_updates(config, seeds, methods, updates: int, discrete: bool = False):
     statistics."""
     learner = (DiscreteLearner(config, OBS, N_ACTIONS, seeds, methods) if discrete
                else Learner(config, OBS, ACT, seeds, methods))
-    buffer = ReplayBuffer(len(seeds), 1000, OBS, learner.action_width)
+    buffer = ReplayBuffer(len(seeds), 1000, OBS, learner.action_width, n_step=config.n_step, gamma=config.gamma,
+                          states_between=config.n_step_entropy)
     for slot, seed in enumerate(seeds):
         fill_buffer(buffer, slot, seed, discrete=discrete)
     history = []

@@ -217,6 +217,19 @@ def test_a_run_with_n_step_targets_trains_on_n_step_transitions(tiny_config, tmp
     assert len(episodes) == 2 and np.isfinite(episodes[1].critic_loss)  # the second episode's 100 updates
 
 
+def test_a_resumed_n_step_run_equals_the_uninterrupted_one(tiny_config, tmp_path, one_torch_thread):
+    """The n-step update draws ε for the states in between from each member's update stream: a run resumed from its
+    checkpoint draws what the uninterrupted one drew (the episodes before the checkpoint fill the ring it reads)."""
+    import dataclasses
+
+    from slackrl.train.trainer import MemberSpec
+    from tests.resume_check import check_resume_equals_uninterrupted
+
+    config = dataclasses.replace(tiny_config, n_step=4, checkpoint_every=1, precision="fp32")
+    members = (MemberSpec(1, "slack", 4), MemberSpec(2, "sac", 5))
+    check_resume_equals_uninterrupted("Pendulum-v1", config, members, 3, 1, tmp_path)
+
+
 def test_a_continuous_n_step_target_rates_each_state_in_between_with_its_own_draw():
     """The batched target (states in between flattened into one pass) against the same target built one state at a
     time: r̂ − α Σ_k γ^k ln π(ã_k|s_{t+k}) + γ^K (1 − terminated) (min_i Q̄_i(s', a') − α ln π(a'|s')); and without

@@ -16,9 +16,10 @@ from slackrl.train.trainer import GroupSpec, MemberSpec, train_group
 from tests.helpers import ACT, OBS, fill_buffer, run_updates
 
 
-@pytest.mark.parametrize("optimizer, discrete", [("adam", False), ("adaterm", False), ("adam", True)])
-def test_member_in_group_of_four_equals_lone_run(optimizer, discrete):
-    config = build_config("sb3", {"hidden": [32, 32], "batch_size": 64, "optimizer": optimizer})
+@pytest.mark.parametrize("optimizer, discrete, n_step", [("adam", False, 1), ("adaterm", False, 1), ("adam", True, 1),
+                                                     ("adam", False, 3), ("adam", True, 3)])
+def test_member_in_group_of_four_equals_lone_run(optimizer, discrete, n_step):
+    config = build_config("sb3", {"hidden": [32, 32], "batch_size": 64, "optimizer": optimizer, "n_step": n_step})
     seeds, methods = [11, 12, 13, 14], ["sac", "slack", "slack", "sac"]
     group, group_hist = run_updates(config, seeds, methods, 50, discrete)
     for slot in (1, 3):  # a slack member and a SAC member, each against its lone run
@@ -79,12 +80,15 @@ def test_inactive_member_does_not_move_and_the_active_one_does(optimizer, target
         assert any(key.startswith(prefix) for key in moved), (prefix, sorted(moved))
 
 
-def test_active_member_of_a_partly_frozen_group_trains_as_it_would_alone():
-    # the masked path (a member frozen) against the every-member-active path (a lone run), for the member that trains
-    config = build_config("sb3", {"hidden": [16], "batch_size": 16})
+@pytest.mark.parametrize("n_step", [1, 3])
+def test_active_member_of_a_partly_frozen_group_trains_as_it_would_alone(n_step):
+    # the masked path (a member frozen) against the every-member-active path (a lone run), for the member that trains;
+    # n-step updates draw for the states in between too, and the frozen member draws nothing
+    config = build_config("sb3", {"hidden": [16], "batch_size": 16, "n_step": n_step})
     group = Learner(config, OBS, ACT, [1, 2], ["slack", "sac"])
     lone = Learner(config, OBS, ACT, [1], ["slack"])
-    group_buffer, lone_buffer = ReplayBuffer(2, 100, OBS, ACT), ReplayBuffer(1, 100, OBS, ACT)
+    group_buffer = ReplayBuffer(2, 100, OBS, ACT, n_step=n_step, gamma=config.gamma)
+    lone_buffer = ReplayBuffer(1, 100, OBS, ACT, n_step=n_step, gamma=config.gamma)
     fill_buffer(group_buffer, 0, 1, 50)
     fill_buffer(group_buffer, 1, 2, 50)
     fill_buffer(lone_buffer, 0, 1, 50)
