@@ -116,6 +116,8 @@ class DiscreteLearner(Learner):
     with :class:`~slackrl.algo.learner.Learner` (optimisers, target rule, temperature, random streams)."""
 
     discrete = True
+    l2c2_draw = 0
+    """L2C2's u is the update's only draw (:meth:`_update_draws`)."""
 
     def _networks(self, obs_dim: int, act_dim: int, squash: Squash) -> tuple[Any, Any, Any]:
         """The categorical actor and the twin Q(s, ·) critics with their target copy (``squash`` is Δ's only)."""
@@ -165,23 +167,9 @@ class DiscreteLearner(Learner):
         return td_target(rew, batch.term, (next_log_probs.exp() * next_q).sum(-1), expected_log_pi(next_log_probs),
                          alpha, batch.bootstrap_discount(self.config.gamma))
 
-    def critic_loss(self, batch: Batch, alpha: torch.Tensor,
-                    draws: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
-        """Per-member critic loss (M,) with the no-gradient TD target; L2C2's weights λ(u) and neighbours s̄ (or None)."""
-        obs, act, next_obs = batch.obs, batch.act, batch.next_obs
-        y = self.soft_target(batch, alpha, draws)
-        l2c2_weight = obs_bar = None
-        if self.l2c2 is None:
-            q = stored_action_values(self.critic(obs), act)
-        else:  # L2C2: the critics (and below the policy) at s and at s̄ between s and s', in one pass each
-            l2c2_weight, obs_bar = self.l2c2.weight(draws[0]), self.l2c2.neighbours(obs, next_obs, draws[0])
-            both = stored_action_values(self.critic(torch.cat([obs, obs_bar], 1)), torch.cat([act, act], 1))
-            q, q_bar = both.chunk(2, dim=-1)
-        critic_loss = (0.5 * (q - y[:, None]).pow(2)).mean(-1).sum(1)
-        if self.l2c2 is not None:
-            assert l2c2_weight is not None  # set above with L2C2 on
-            critic_loss = critic_loss + self.l2c2.critic_penalty(l2c2_weight, q, q_bar)
-        return critic_loss, l2c2_weight, obs_bar
+    def critic_at_stored(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """Each member's twin critics at the stored actions: Q_i(s, ·) read at a's index, (M, 2, B)."""
+        return stored_action_values(self.critic(obs), act)
 
     def actor_loss(self, obs: torch.Tensor, obs_bar: torch.Tensor | None, l2c2_weight: torch.Tensor | None,
                    alpha: torch.Tensor, draws: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, torch.Tensor]:

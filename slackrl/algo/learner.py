@@ -97,6 +97,8 @@ class Learner:
 
     discrete = False
     """Continuous (Box) actions; :class:`slackrl.algo.discrete.DiscreteLearner` is the discrete one."""
+    l2c2_draw = 1
+    """Where L2C2's u lies in the update's draws (:meth:`_update_draws`): after the ε for a' ~ π(·|s')."""
 
     def __init__(
         self,
@@ -281,6 +283,11 @@ class Learner:
             rew = with_entropy_bonuses(rew, batch.between, between_log_pi, alpha)
         return td_target(rew, batch.term, next_q, next_log_pi, alpha, batch.bootstrap_discount(self.config.gamma))
 
+    def critic_at_stored(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """Each member's twin critics at the stored actions: Q_i(s, a), (M, 2, B)."""
+        q: torch.Tensor = self.critic(obs, act)
+        return q
+
     def critic_loss(self, batch: Batch, alpha: torch.Tensor,
                     draws: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
         """Per-member critic loss (M,) with the no-gradient TD target; L2C2's weights λ(u) and neighbours s̄ (or None)."""
@@ -288,10 +295,12 @@ class Learner:
         y = self.soft_target(batch, alpha, draws)
         l2c2_weight = obs_bar = None
         if self.l2c2 is None:
-            q = self.critic(obs, act)
+            q = self.critic_at_stored(obs, act)
         else:  # L2C2: the critics (and below the policy) at s and at s̄ between s and s', in one pass each
-            l2c2_weight, obs_bar = self.l2c2.weight(draws[1]), self.l2c2.neighbours(obs, next_obs, draws[1])
-            q, q_bar = self.critic(torch.cat([obs, obs_bar], 1), torch.cat([act, act], 1)).chunk(2, dim=-1)
+            u = draws[self.l2c2_draw]
+            l2c2_weight, obs_bar = self.l2c2.weight(u), self.l2c2.neighbours(obs, next_obs, u)
+            both = self.critic_at_stored(torch.cat([obs, obs_bar], 1), torch.cat([act, act], 1))
+            q, q_bar = both.chunk(2, dim=-1)
         critic_loss = (0.5 * (q - y[:, None]).pow(2)).mean(-1).sum(1)
         if self.l2c2 is not None:
             assert l2c2_weight is not None  # set above with L2C2 on
