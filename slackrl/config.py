@@ -51,6 +51,11 @@ class TrainConfig:
     """Env steps of uniformly random actions before the first gradient step."""
     gradient_steps: int = 1
     """Gradient steps per env step once learning has started."""
+    critics: int = 2
+    """Critics per member, each with its target copy: SAC's twins (clipped double Q) by default. The TD target and
+    the actor take the minimum over all of them, so more critics are more pessimistic (SAC-N's ensemble: An et al.,
+    "Uncertainty-based offline reinforcement learning with diversified Q-ensemble", NeurIPS 2021); one is a single
+    critic with no minimum."""
     n_step: int = 1
     """Steps of the critics' TD target: 1 is SAC's eq. (5); n > 1 bootstraps from s_{t+n} with γ^n after the n rewards
     in between (fewer at an episode's end), without an off-policy correction (:mod:`slackrl.algo.buffer`). Not with
@@ -143,6 +148,7 @@ class TrainConfig:
             (len(self.hidden) > 0 and all(h > 0 for h in self.hidden), "hidden", "a non-empty list of positive integers"),
             (self.learning_starts >= 0, "learning_starts", "an integer ≥ 0"),
             (self.gradient_steps > 0, "gradient_steps", "a positive integer"),
+            (0 < self.critics <= 64, "critics", "an integer in [1, 64]"),
             (0 < self.n_step <= 1000, "n_step", "an integer in [1, 1000]"),
             (self.n_step == 1 or not self.l2c2, "n_step", "1 with l2c2 on (its s̄ lies between s and the next state)"),
             (self.init_alpha > 0, "init_alpha", "a positive number"),

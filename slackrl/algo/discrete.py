@@ -68,9 +68,9 @@ def sample_categorical(log_probs: torch.Tensor, uniform: torch.Tensor) -> torch.
 
 
 def stored_action_values(q: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-    """Q_i(s, a) of the stored actions, (M, 2, B), from the twin critics' Q_i(s, ·) (M, 2, B, |A|) and the action
+    """Q_i(s, a) of the stored actions, (M, C, B), from the C critics' Q_i(s, ·) (M, C, B, |A|) and the action
     indices (M, B, 1)."""
-    index = act.long().unsqueeze(1).expand(-1, q.shape[1], -1, -1)  # (M, 2, B, 1)
+    index = act.long().unsqueeze(1).expand(-1, q.shape[1], -1, -1)  # (M, C, B, 1)
     return q.gather(-1, index).squeeze(-1)
 
 
@@ -96,18 +96,21 @@ class CategoricalActor(nn.Module):
         return logits.squeeze(1).float().argmax(-1)
 
 
-class TwinQCritic(nn.Module):
-    """Q1(s, ·) and Q2(s, ·) as the two copies of one batched MLP with |A| outputs: s → (M, 2, B, |A|)."""
+class QCritics(nn.Module):
+    """Q_1(s, ·) … Q_C(s, ·) (C = ``copies``, SAC's twins by default) as the copies of one batched MLP with |A|
+    outputs: s → (M, C, B, |A|)."""
 
-    def __init__(self, members: int, obs_dim: int, n_actions: int, hidden: Sequence[int], norm: str) -> None:
+    def __init__(self, members: int, obs_dim: int, n_actions: int, hidden: Sequence[int], norm: str,
+                 copies: int = 2) -> None:
         super().__init__()
-        self.net = BatchedMLP(members, 2, obs_dim, hidden, n_actions, norm)
+        self.copies = copies
+        self.net = BatchedMLP(members, copies, obs_dim, hidden, n_actions, norm)
 
     def reset_parameters(self, gens: Sequence[torch.Generator]) -> None:
         self.net.reset_parameters(gens)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        q: torch.Tensor = self.net(obs.unsqueeze(1).expand(-1, 2, -1, -1))
+        q: torch.Tensor = self.net(obs.unsqueeze(1).expand(-1, self.copies, -1, -1))
         return q.float()
 
 
@@ -120,10 +123,11 @@ class DiscreteLearner(Learner):
     """L2C2's u is the update's only draw (:meth:`_update_draws`)."""
 
     def _networks(self, obs_dim: int, act_dim: int, squash: Squash) -> tuple[Any, Any, Any]:
-        """The categorical actor and the twin Q(s, ·) critics with their target copy (``squash`` is Δ's only)."""
+        """The categorical actor and the ``critics`` Q(s, ·) with their target copy (``squash`` is Δ's only)."""
         cfg, M = self.config, self.members
         return (CategoricalActor(M, obs_dim, act_dim, cfg.hidden, cfg.norm),
-                TwinQCritic(M, obs_dim, act_dim, cfg.hidden, cfg.norm), TwinQCritic(M, obs_dim, act_dim, cfg.hidden, cfg.norm))
+                QCritics(M, obs_dim, act_dim, cfg.hidden, cfg.norm, cfg.critics),
+                QCritics(M, obs_dim, act_dim, cfg.hidden, cfg.norm, cfg.critics))
 
     @property
     def action_width(self) -> int:
@@ -168,7 +172,7 @@ class DiscreteLearner(Learner):
                          alpha, batch.bootstrap_discount(self.config.gamma))
 
     def critic_at_stored(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        """Each member's twin critics at the stored actions: Q_i(s, ·) read at a's index, (M, 2, B)."""
+        """Each member's critics at the stored actions: Q_i(s, ·) read at a's index, (M, C, B)."""
         return stored_action_values(self.critic(obs), act)
 
     def actor_loss(self, obs: torch.Tensor, obs_bar: torch.Tensor | None, l2c2_weight: torch.Tensor | None,

@@ -106,7 +106,7 @@ class L2C2:
     def critic_penalty(self, weight: torch.Tensor, q: torch.Tensor, q_bar: torch.Tensor) -> torch.Tensor:
         """Per member (M,): ``critic_scale`` · batch mean of λ · ½ (Q_i(s, a) − Q_i(s̄, a))², summed over the critics.
 
-        ``q`` and ``q_bar`` are (M, 2, B), as the twin critic returns them.
+        ``q`` and ``q_bar`` are (M, C, B), as the critics return them.
         """
         return self.critic_scale * (weight[:, None] * 0.5 * (q - q_bar).square()).mean(-1).sum(1)
 

@@ -14,7 +14,7 @@ import torch
 from slackrl.algo.buffer import Batch, StatesBetween
 from slackrl.algo.compiled import compile_functions, mark_step, resolve_compile
 from slackrl.algo.l2c2 import L2C2
-from slackrl.algo.nets import Actor, TwinCritic, member_draws, member_generators, set_compute_dtype
+from slackrl.algo.nets import Actor, Critics, member_draws, member_generators, set_compute_dtype
 from slackrl.algo.optim.adam import BatchedAdam
 from slackrl.algo.optim.base import BatchedOptimizer, member_medians
 from slackrl.algo.precision import resolve_precision
@@ -93,7 +93,7 @@ def with_entropy_bonuses(rew: torch.Tensor, between: StatesBetween, log_pi: torc
 
 
 class Learner:
-    """Actor, twin critics with targets, and a temperature strategy for M members on one task."""
+    """Actor, critics (SAC's twins by default) with targets, and a temperature strategy for M members on one task."""
 
     discrete = False
     """Continuous (Box) actions; :class:`slackrl.algo.discrete.DiscreteLearner` is the discrete one."""
@@ -162,7 +162,8 @@ class Learner:
         learner's are other modules with the same methods)."""
         cfg, M = self.config, self.members
         return (Actor(M, obs_dim, act_dim, cfg.hidden, cfg.norm, squash, cfg.log_std_min, cfg.log_std_max),
-                TwinCritic(M, obs_dim, act_dim, cfg.hidden, cfg.norm), TwinCritic(M, obs_dim, act_dim, cfg.hidden, cfg.norm))
+                Critics(M, obs_dim, act_dim, cfg.hidden, cfg.norm, cfg.critics),
+                Critics(M, obs_dim, act_dim, cfg.hidden, cfg.norm, cfg.critics))
 
     def _loss_functions(self) -> tuple[Callable[..., Any], ...]:
         """The critic, actor and temperature loss functions of :meth:`update`: compiled when ``compile`` is on, and
@@ -284,7 +285,7 @@ class Learner:
         return td_target(rew, batch.term, next_q, next_log_pi, alpha, batch.bootstrap_discount(self.config.gamma))
 
     def critic_at_stored(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        """Each member's twin critics at the stored actions: Q_i(s, a), (M, 2, B)."""
+        """Each member's critics at the stored actions: Q_i(s, a), (M, C, B)."""
         q: torch.Tensor = self.critic(obs, act)
         return q
 

@@ -1,7 +1,7 @@
 """Member-batched networks: every weight has a leading member axis M, so M runs share one forward pass.
 
 A batched linear layer holds W of shape (M, C, in, out) and b of shape (M, C, 1, out), C copies per member
-(C = 2 for the twin critics). Inputs are (M, C, B, in); each layer is one ``torch.baddbmm`` over M·C matrices.
+(C critics, 2 by default: SAC's twins). Inputs are (M, C, B, in); each layer is one ``torch.baddbmm`` over M·C matrices.
 Each member's weights are initialised from that member's own seed, so a member's network does not
 depend on which group it trains in.
 """
@@ -301,18 +301,19 @@ class Actor(nn.Module):
         return self.squash(mean)
 
 
-class TwinCritic(nn.Module):
-    """Q1 and Q2 as the two copies of one batched MLP: (s, a) → (M, 2, B)."""
+class Critics(nn.Module):
+    """Q_1 … Q_C (C = ``copies``; SAC's twins Q1, Q2 by default) as the copies of one batched MLP: (s, a) → (M, C, B)."""
 
-    def __init__(self, members: int, obs_dim: int, act_dim: int, hidden: Sequence[int], norm: str) -> None:
+    def __init__(self, members: int, obs_dim: int, act_dim: int, hidden: Sequence[int], norm: str, copies: int = 2) -> None:
         super().__init__()
-        self.net = BatchedMLP(members, 2, obs_dim + act_dim, hidden, 1, norm)
+        self.copies = copies
+        self.net = BatchedMLP(members, copies, obs_dim + act_dim, hidden, 1, norm)
 
     def reset_parameters(self, gens: Sequence[torch.Generator]) -> None:
         self.net.reset_parameters(gens)
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        x = torch.cat([obs, act], dim=-1).unsqueeze(1).expand(-1, 2, -1, -1)
+        x = torch.cat([obs, act], dim=-1).unsqueeze(1).expand(-1, self.copies, -1, -1)
         q: torch.Tensor = self.net(x)
         return q.squeeze(-1).float()
 

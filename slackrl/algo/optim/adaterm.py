@@ -3,8 +3,8 @@
 Every parameter has a leading member axis ``M``. Each member's slice is treated as the gradient vector of an
 independent run: the dimension-normalised Mahalanobis distance ``D``, the robust weight ``w``, the adaptive rates
 and the degrees of freedom ``ν`` are per member and per parameter tensor, as in the paper, which computes them
-tensor by tensor. The batched layers hold several networks' tensors in one (M, C, rows, cols) parameter (the twin
-critics are its two copies), so there the statistics are per (member, copy): an outlier gradient of Q1 does not
+tensor by tensor. The batched layers hold several networks' tensors in one (M, C, rows, cols) parameter (the
+critics are its copies), so there the statistics are per (member, copy): an outlier gradient of Q1 does not
 slow Q2 (:func:`~slackrl.algo.optim.base.stat_axes`). ``step`` has shape (M,) and ``dof`` the statistic shape
 ((M,) or (M, C)), so checkpoint code can slice ``state[p][key][m]``.
 """

@@ -25,8 +25,8 @@ def member_view(x: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
 def stat_axes(p: torch.Tensor) -> int:
     """How many leading axes of ``p`` own separate robust statistics (AdaTerm's and the target rules' D, w, ν).
 
-    The batched layers' parameters are 4-D, (M, C, rows, cols): member and copy, the twin critics Q1 and Q2 being
-    the two copies of one tensor, so each (member, copy) slice is one parameter tensor of one network and keeps
+    The batched layers' parameters are 4-D, (M, C, rows, cols): member and copy, the critics Q_1 … Q_C (SAC's
+    twins by default) being the copies of one tensor, so each (member, copy) slice is one parameter tensor of one network and keeps
     its own statistics (2). Any other parameter, such as ln α of shape (M,), keeps them per member (1).
     """
     return 2 if p.dim() == 4 else 1

@@ -38,8 +38,8 @@ class TSoftTarget:
     ``sigma2_init`` and the floor ``eps`` (which keeps D finite once a target has caught up exactly with a
     frozen online tensor) are numerical choices of this implementation.
 
-    State (``sigma2`` like each target tensor, ``W`` of the statistic shape per tensor: (M, 2) for the twin
-    critics' (M, 2, rows, cols) tensors, so Q1's and Q2's slices are separate tensors, see
+    State (``sigma2`` like each target tensor, ``W`` of the statistic shape per tensor: (M, C) for the C
+    critics' (M, C, rows, cols) tensors, so each critic's slices are separate tensors, see
     :func:`~slackrl.algo.optim.base.stat_axes`) keeps the leading member axis; members where ``active`` is False
     do not change at all.
     """
