@@ -16,10 +16,12 @@ from slackrl.train.trainer import GroupSpec, MemberSpec, train_group
 from tests.helpers import ACT, OBS, fill_buffer, run_updates
 
 
-@pytest.mark.parametrize("optimizer, discrete, n_step", [("adam", False, 1), ("adaterm", False, 1), ("adam", True, 1),
-                                                     ("adam", False, 3), ("adam", True, 3)])
-def test_member_in_group_of_four_equals_lone_run(optimizer, discrete, n_step):
-    config = build_config("sb3", {"hidden": [32, 32], "batch_size": 64, "optimizer": optimizer, "n_step": n_step})
+@pytest.mark.parametrize("optimizer, discrete, n_step, critics", [
+    ("adam", False, 1, 2), ("adaterm", False, 1, 2), ("adam", True, 1, 2), ("adam", False, 3, 2), ("adam", True, 3, 2),
+    ("adam", False, 1, 3), ("adam", True, 1, 3)])
+def test_member_in_group_of_four_equals_lone_run(optimizer, discrete, n_step, critics):
+    config = build_config("sb3", {"hidden": [32, 32], "batch_size": 64, "optimizer": optimizer, "n_step": n_step,
+                                  "critics": critics})
     seeds, methods = [11, 12, 13, 14], ["sac", "slack", "slack", "sac"]
     group, group_hist = run_updates(config, seeds, methods, 50, discrete)
     for slot in (1, 3):  # a slack member and a SAC member, each against its lone run
