@@ -223,6 +223,67 @@ def gains_diagnosis(runs, episodes: int) -> str:
         f"Vanilla, its k_d with k_p held at {best.k_p:g}": (GainsHeld(plain, k_p=best.k_p), "vanilla", {})})
 
 
+def damping_field(act, task: str, seed: int, episodes: int):
+    """Over a policy's Vanilla test trajectories: the k_d [N s/m] each axis-step saw and the k_d action chosen there
+    (two flat arrays, one entry per step and axis). k_d is rounded to 10⁻⁴ N s/m: the observation holds it as a float32
+    fraction of its maximum, whose rounding would otherwise move values on a band's edge (9.5 as 0.95) across it."""
+    import numpy as np
+
+    from slackrl.evaluation.episodes import evaluate_act
+    from slackrl.tasks.impedance import KD_MAX, OBS_LAYOUT
+
+    recorded = Recorded(act)
+    evaluate_act(recorded, task, seed, episodes, "vanilla")
+    seen = np.stack([obs for obs, _ in recorded.seen])
+    chosen = np.stack([action for _, action in recorded.seen])
+    return np.round(seen[:, OBS_LAYOUT["k_d"]].astype(np.float64).ravel() * KD_MAX, 4), chosen[:, 3:].ravel()
+
+
+def damping_field_table(fields) -> str:
+    """The damping-field table from each method's (k_d seen, k_d action) arrays, pooled over its runs: per band of
+    k_d (within one step of either bound, and three bands in between) the share of axis-steps there and their mean
+    k_d action; the least-squares slope of the action against k_d (negative: the policy pulls k_d back towards an
+    interior value; zero or positive: nothing does); and the share of the axis-steps within a step of a bound whose
+    action points further into it, where the clip takes most or all of its effect away."""
+    import numpy as np
+
+    from slackrl.tasks.impedance import KD_MAX, STEP_FRACTION
+
+    near = STEP_FRACTION * KD_MAX
+    edges = (near, 3.0, 7.0, KD_MAX - near)
+    names = [f"k_d < {near:g}", f"{near:g}–3", "3–7", f"7–{KD_MAX - near:g}", f"> {KD_MAX - near:g}"]
+    lines = ["| Method | " + " | ".join(f"{name}: steps [%], mean action" for name in names)
+             + " | slope of the action against k_d [1/(N s/m)] | steps near a bound pushing into it [%] |",
+             "|---|" + "---|" * (len(names) + 2)]
+    for method, (k_d, action) in fields.items():
+        band = np.digitize(k_d, edges[:-1])  # [0, near), [near, 3), [3, 7), [7, KD_MAX − near] …
+        band[k_d > KD_MAX - near] = len(edges)  # … and (KD_MAX − near, KD_MAX], less than a step from the bound
+        cells = [f"{100 * (band == b).mean():.1f}, {action[band == b].mean():+.2f}" if (band == b).any() else "0.0, –"
+                 for b in range(len(names))]
+        lower, upper = k_d < near, k_d > KD_MAX - near
+        pushing = (lower & (action < 0)) | (upper & (action > 0))
+        at_bound = lower | upper
+        share = f"{100 * pushing[at_bound].mean():.0f}" if at_bound.any() else "–"
+        lines.append(f"| {method_label(method)} | " + " | ".join(cells)
+                     + f" | {np.polyfit(k_d, action, 1)[0]:+.3f} | {share} |")
+    return "\n".join(lines) + "\n"
+
+
+def damping_field_diagnosis(runs, episodes: int) -> str:
+    """:func:`damping_field_table` of the trained policies on their Vanilla test trajectories."""
+    import numpy as np
+
+    from slackrl.evaluation.episodes import policy_act
+    from slackrl.train.policy import load_policy
+
+    fields: dict[str, list] = {}
+    for run in trained_runs(runs).itertuples():
+        policy = load_policy(run.policy_path)
+        fields.setdefault(run.method, []).append(damping_field(policy_act(policy), policy.task, int(run.seed), episodes))
+    return damping_field_table({method: tuple(np.concatenate(part) for part in zip(*pairs))
+                                for method, pairs in fields.items()})
+
+
 DEVIATION_STARTS = (250, 500, 750)
 """Steps of a Vanilla test episode at which the deviation diagnosis moves k_d off the policy's own schedule."""
 DEVIATION_LENGTHS = (1, 16, 100)
@@ -419,7 +480,7 @@ def cpu_name() -> str:
 
 
 def section(experiment: str, command: str, budget: str, ours: str, verdict: str, ok: bool, curve: str,
-            gains: str, weight: str, critic: str = "", deviation: str = "") -> str:
+            gains: str, weight: str, critic: str = "", deviation: str = "", field: str = "") -> str:
     stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     try:
         rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True,
@@ -458,6 +519,11 @@ def section(experiment: str, command: str, budget: str, ours: str, verdict: str,
            " for that many steps and its own actions take over again, what policy improvement weighs against the"
            " policy's own continuation:",
            "", deviation.rstrip(), ""] if deviation else []),
+        *(["How the policies' k_d actions depend on the k_d they see (their Vanilla test trajectories, every step and"
+           " axis, pooled over seeds): the share of axis-steps in each band of k_d and their mean k_d action, the"
+           " slope of the action against k_d, and the share of the axis-steps within a step of a bound whose action"
+           " pushes further into it:",
+           "", field.rstrip(), ""] if field else []),
         *(["What the critics say (runs that kept their final checkpoint; mean over seeds of each run's means over the"
            " steps of its Vanilla test trajectories, under the checkpoint's actor): min_i Q_i of the policy's action"
            " beside the discounted return that followed it (over the steps with 500 or more of their episode left;"
@@ -524,6 +590,7 @@ def main(argv: list[str] | None = None) -> int:
     gains = gains_diagnosis(experiment_runs, test_episodes)
     deviation = deviation_diagnosis(experiment_runs, test_episodes)
     critic = critic_diagnosis(experiment_runs, test_episodes)
+    field = damping_field_diagnosis(experiment_runs, test_episodes)
     critics_block = f"Critics, diagnosed:\n{critic}\n" if critic else ""
     weight = weight_diagnosis(experiment_runs, test_episodes)
     amount = args.episodes or experiment.budget.amount
@@ -531,10 +598,12 @@ def main(argv: list[str] | None = None) -> int:
     budget = f"{len(experiment.seeds)} seeds × {amount} {unit} per run, the {experiment.preset} preset"
     budget += f" with {', '.join(args.set)}" if args.set else ""
     print(f"\nOurs:\n{ours}\nThe paper's:\n{PAPER_TABLE_1}\nCurves:\n{curve}\nGains, diagnosed:\n{gains}\n"
-          f"Deviations, diagnosed:\n{deviation}\n{critics_block}Weight, diagnosed:\n{weight}\n{'PASS' if ok else 'FAIL'}: {verdict}")
+          f"Deviations, diagnosed:\n{deviation}\nThe damping field:\n{field}\n{critics_block}Weight, diagnosed:\n{weight}\n"
+          f"{'PASS' if ok else 'FAIL'}: {verdict}")
     if not args.no_markdown:
         command = " ".join(["python benchmarks/impedance.py", *(argv if argv is not None else sys.argv[1:])])
-        entry = section(args.experiment, command, budget, ours, verdict, ok, curve, gains, weight, critic, deviation)
+        entry = section(args.experiment, command, budget, ours, verdict, ok, curve, gains, weight, critic, deviation,
+                        field)
         with open(REPO / "docs" / "impedance.md", "a", encoding="utf-8") as handle:
             handle.write("\n" + entry)
         print("appended to docs/impedance.md")

@@ -256,6 +256,22 @@ def test_a_deviation_replaces_the_damping_actions_of_its_window_only_and_starts_
     assert inner.seeds == [7, 8]  # the wrapped policy hears of each episode too
 
 
+def test_the_damping_field_of_a_policy_that_always_raises_k_d_sits_at_the_upper_bound_pushing_into_it():
+    import numpy as np
+    from impedance import damping_field, damping_field_table
+
+    class Policy:
+        def __call__(self, obs):
+            return np.array([0.0] * 3 + [1.0] * 3)
+
+    k_d, action = damping_field(Policy(), "ImpedanceM", 0, 1)
+    # k_d starts at 5 and rises by a step of 0.5 per control step: 10 from the eleventh of the 1000 steps on
+    assert k_d.shape == action.shape == (3000,) and np.allclose(k_d[:3 * 11:3], [5 + 0.5 * t for t in range(10)] + [10])
+    row = damping_field_table({"slack": (k_d, action)}).splitlines()[2].split("|")
+    assert row[6].strip() == "99.0, +1.00"  # above 9.5: 990 of the 1000 steps, all raising k_d
+    assert row[2].strip() == "0.0, –" and row[8].strip() == "100"  # never near 0; at the bound always pushing
+
+
 def test_the_worker_memory_breakdown_reads_each_stage_of_a_fresh_worker():
     from worker_memory import table
 
