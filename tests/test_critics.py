@@ -28,6 +28,12 @@ def one_critic(net, m: int, c: int, x: torch.Tensor) -> torch.Tensor:
     return F.linear(h, net.out.weight[m, c].T, net.out.bias[m, c, 0])
 
 
+def each_critic(net, x: torch.Tensor) -> torch.Tensor:
+    """Every critic of every member on its inputs x (M, B, in), each run alone by :func:`one_critic`: (M, C, B, out)."""
+    return torch.stack([torch.stack([one_critic(net, m, c, x[m]) for c in range(net.out.copies)])
+                        for m in range(x.shape[0])])
+
+
 def learner_and_batch(critics: int, precision: str, discrete: bool = False):
     """A two-member learner (SAC and slack) with ``critics`` critics, and one minibatch of synthetic transitions."""
     config = build_config("sb3", {"hidden": [8, 8], "batch_size": 16, "critics": critics, "precision": precision,
@@ -54,16 +60,13 @@ def test_box_critics_are_separate_networks_and_target_and_actor_take_their_least
     tol = TOLERANCE[precision]
     alpha = learner.temperature.alpha() * torch.tensor([1.0, 3.0])
     x = torch.cat([batch.obs, batch.act], -1)
-    q = torch.stack([torch.stack([one_critic(learner.critic.net, m, c, x[m]).squeeze(-1) for c in range(critics)])
-                     for m in range(2)])  # (M, C, B), each critic alone
+    q = each_critic(learner.critic.net, x).squeeze(-1)  # (M, C, B)
     torch.testing.assert_close(learner.critic(batch.obs, batch.act), q, **tol)
     assert critics == 1 or not torch.allclose(q[:, 0], q[:, 1])  # distinct initialisations: the minimum matters
     with torch.no_grad():
         next_act, next_log_pi = learner.actor.sample(batch.next_obs, draws[0])
         next_x = torch.cat([batch.next_obs, next_act], -1)
-        least_next = torch.stack([
-            torch.stack([one_critic(learner.critic_target.net, m, c, next_x[m]).squeeze(-1) for c in range(critics)])
-            .min(0).values for m in range(2)])
+        least_next = each_critic(learner.critic_target.net, next_x).squeeze(-1).min(1).values
     expected_y = batch.rew + 0.9 * (1 - batch.term) * (least_next - alpha[:, None] * next_log_pi)
     y = learner.soft_target(batch, alpha, draws)
     torch.testing.assert_close(y, expected_y, **tol)
@@ -73,8 +76,7 @@ def test_box_critics_are_separate_networks_and_target_and_actor_take_their_least
     actor_loss, log_pi = learner.actor_loss(batch.obs, None, None, alpha, draws)
     new_act, _ = learner.actor.sample(batch.obs, draws[-1])
     new_x = torch.cat([batch.obs, new_act], -1)
-    least = torch.stack([torch.stack([one_critic(learner.critic.net, m, c, new_x[m]).squeeze(-1)
-                                      for c in range(critics)]).min(0).values for m in range(2)])
+    least = each_critic(learner.critic.net, new_x).squeeze(-1).min(1).values
     torch.testing.assert_close(actor_loss, (alpha[:, None] * log_pi - least).mean(-1), **tol)
 
 
@@ -84,16 +86,15 @@ def test_discrete_critics_target_takes_the_least_per_action(precision):
     learner, batch, draws = learner_and_batch(3, precision, discrete=True)
     alpha = learner.temperature.alpha()
     with torch.no_grad():
-        least = torch.stack([torch.stack([one_critic(learner.critic_target.net, m, c, batch.next_obs[m])
-                                          for c in range(3)]).min(0).values for m in range(2)])  # (M, B, |A|)
+        least = each_critic(learner.critic_target.net, batch.next_obs).min(1).values  # (M, B, |A|)
         log_probs = learner.actor.log_probs(batch.next_obs)
     soft_value = (log_probs.exp() * (least - alpha[:, None, None] * log_probs)).sum(-1)
     expected = batch.rew + 0.9 * (1 - batch.term) * soft_value
     torch.testing.assert_close(learner.soft_target(batch, alpha, draws), expected, **TOLERANCE[precision])
     stored = learner.critic_at_stored(batch.obs, batch.act)
     index = batch.act.long()[..., 0]
-    by_hand = torch.stack([torch.stack([one_critic(learner.critic.net, m, c, batch.obs[m])[torch.arange(16), index[m]]
-                                        for c in range(3)]) for m in range(2)])
+    every = each_critic(learner.critic.net, batch.obs)  # (M, C, B, |A|)
+    by_hand = torch.stack([every[m][:, torch.arange(16), index[m]] for m in range(2)])
     torch.testing.assert_close(stored, by_hand, **TOLERANCE[precision])
 
 
