@@ -206,16 +206,16 @@ def test_bf16_weights_compile_without_graph_breaks(compile_cache):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("fields", [{"n_step": 3}, {"critics": 3}])
-def test_an_n_step_or_three_critic_update_compiles_without_graph_breaks_and_matches_the_eager_one(compile_cache, fields):
+def test_a_three_step_three_critic_update_compiles_without_graph_breaks_and_matches_the_eager_one(compile_cache):
     """n-step batches carry the states in between: one more actor pass inside the compiled critic loss; three
-    critics are a wider copy axis of the same batched layers."""
+    critics are a wider copy axis of the same batched layers. One update has both, so it compiles once."""
     import torch._dynamo.utils
 
+    fields = {"n_step": 3, "critics": 3}
     config = {**TINY, **fields}
     compiled = Learner(build_config("sb3", {**config, "compile": "on"}), OBS, ACT, SEEDS, METHODS)
     eager = Learner(build_config("sb3", config), OBS, ACT, SEEDS, METHODS)
-    buffer = ReplayBuffer(len(SEEDS), 500, OBS, ACT, n_step=fields.get("n_step", 1), gamma=0.99)
+    buffer = ReplayBuffer(len(SEEDS), 500, OBS, ACT, n_step=fields["n_step"], gamma=0.99)
     for slot, seed in enumerate(SEEDS):
         fill_buffer(buffer, slot, seed, n=200)
     counters = torch._dynamo.utils.counters
