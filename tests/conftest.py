@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
-import pytest
-import torch
+from slackrl.train.runtime import prefer_passive_waits
 
-from slackrl.config import build_config
+prefer_passive_waits()  # as `slackrl train` does, before torch loads: OpenMP threads sleep, not spin, while they wait
+
+import pytest  # noqa: E402
+import torch  # noqa: E402
+
+from slackrl.config import build_config  # noqa: E402
 
 
 @pytest.fixture
