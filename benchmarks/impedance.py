@@ -56,11 +56,12 @@ def best_constant_return(tests) -> float:
     """The mean return of the best scripted constant impedance on the very trajectories of the Vanilla tests (the
     same env seeds, so the comparison is paired)."""
     from slackrl.evaluation.episodes import episode_seed
-    from slackrl.tasks.schedules import BEST_CONSTANT, evaluate
+    from slackrl.tasks.schedules import BEST_CONSTANT, evaluate, task_action_mode
 
     vanilla = tests[(tests["kind"] == "vanilla") & (tests["method"] == "fixed")]
     seeds = [episode_seed(int(s), int(e), "vanilla") for s, e in zip(vanilla["seed"], vanilla["episode"])]
-    return evaluate([BEST_CONSTANT], seeds)[0]["return"]
+    mode = task_action_mode(str(vanilla["task"].iloc[0]))
+    return evaluate([BEST_CONSTANT], seeds, action_mode=mode)[0]["return"]
 
 
 def method_label(method: str) -> str:
@@ -129,8 +130,10 @@ class GainsHeld:
     many steps, after which the policy's own actions take over again. Its log-likelihoods are the wrapped policy's,
     of its own action (not reported by the diagnosis)."""
 
-    def __init__(self, act, k_p: float | None = None, k_d: float | None = None, steps: range | None = None) -> None:
+    def __init__(self, act, k_p: float | None = None, k_d: float | None = None, steps: range | None = None,
+                 action_mode: str = "rate") -> None:
         self.act, self.k_p, self.k_d, self.steps, self.step = act, k_p, k_d, steps, 0
+        self.action_mode = action_mode
 
     def start_episode(self, seed: int) -> None:
         """Count the episode's steps from 0 again (and tell the wrapped policy, if it listens)."""
@@ -149,7 +152,7 @@ class GainsHeld:
         self.step += 1
         if not held:
             return action
-        towards = action_towards(obs, self.k_p or 0.0, self.k_d or 0.0)
+        towards = action_towards(obs, self.k_p or 0.0, self.k_d or 0.0, self.action_mode)
         if self.k_p is not None:
             action[:3] = towards[:3]
         if self.k_d is not None:
@@ -179,17 +182,18 @@ def trained_runs(runs):
 
 def variants_table(runs, episodes: int, variants) -> str:
     """Per method, the mean (SD) over seeds × episodes of return, exceedance and effort of each variant of the
-    trained policies, with their damping (:func:`damping`); ``variants(act)`` maps a variant's name to its (act, test
+    trained policies, with their damping (:func:`damping`); ``variants(act, action_mode)`` maps a variant's name to its (act, test
     kind, env kwargs), and every variant of a run meets the same trajectories."""
     import numpy as np
 
     from slackrl.evaluation.episodes import evaluate_act, policy_act
+    from slackrl.tasks.schedules import task_action_mode
     from slackrl.train.policy import load_policy
 
     rows: dict[str, dict[str, list[tuple[float, ...]]]] = {}
     for run in trained_runs(runs).itertuples():
         policy = load_policy(run.policy_path)
-        for name, (act, kind, kwargs) in variants(policy_act(policy)).items():
+        for name, (act, kind, kwargs) in variants(policy_act(policy), task_action_mode(policy.task)).items():
             results = evaluate_act(act, policy.task, int(run.seed), episodes, kind, env_kwargs=kwargs, traced=episodes)
             rows.setdefault(run.method, {}).setdefault(name, []).extend(
                 (r.episode_return, r.metrics["exceedance"], r.metrics["effort"], *damping(r)) for r in results)
@@ -207,7 +211,7 @@ def weight_diagnosis(runs, episodes: int) -> str:
     the efforts the policy observes. If the last is close to Vanilla, the policy fails on inputs it never saw, not
     on the payload's physics."""
     payload = {"payload_mass": 0.5}
-    return variants_table(runs, episodes, lambda plain: {
+    return variants_table(runs, episodes, lambda plain, _mode: {
         "Vanilla": (plain, "vanilla", {}), "Weight": (plain, "weight", payload),
         "Weight, efforts without the payload's torque": (EffortsWithoutPayload(plain, 0.5), "weight", payload)})
 
@@ -217,26 +221,34 @@ def gains_diagnosis(runs, episodes: int) -> str:
     damping held at the best constant's k_d, then with its stiffness held at the best constant's k_p."""
     from slackrl.tasks.schedules import BEST_CONSTANT as best
 
-    return variants_table(runs, episodes, lambda plain: {
+    return variants_table(runs, episodes, lambda plain, mode: {
         "Vanilla, the policy's own gains": (plain, "vanilla", {}),
-        f"Vanilla, its k_p with k_d held at {best.k_d:g}": (GainsHeld(plain, k_d=best.k_d), "vanilla", {}),
-        f"Vanilla, its k_d with k_p held at {best.k_p:g}": (GainsHeld(plain, k_p=best.k_p), "vanilla", {})})
+        f"Vanilla, its k_p with k_d held at {best.k_d:g}": (GainsHeld(plain, k_d=best.k_d, action_mode=mode),
+                                                           "vanilla", {}),
+        f"Vanilla, its k_d with k_p held at {best.k_p:g}": (GainsHeld(plain, k_p=best.k_p, action_mode=mode),
+                                                           "vanilla", {})})
 
 
 def damping_field(act, task: str, seed: int, episodes: int):
     """Over a policy's Vanilla test trajectories: the k_d [N s/m] each axis-step saw and the k_d action chosen there
     (two flat arrays, one entry per step and axis). k_d is rounded to 10⁻⁴ N s/m: the observation holds it as a float32
-    fraction of its maximum, whose rounding would otherwise move values on a band's edge (9.5 as 0.95) across it."""
+    fraction of its maximum, whose rounding would otherwise move values on a band's edge (9.5 as 0.95) across it.
+    Under the ``target`` interface the action is given as the change it asks for, in units of the largest step (the
+    rate interface's action: the target's distance from k_d over k_d's maximum)."""
     import numpy as np
 
     from slackrl.evaluation.episodes import evaluate_act
     from slackrl.tasks.impedance import KD_MAX, OBS_LAYOUT
+    from slackrl.tasks.schedules import task_action_mode
 
     recorded = Recorded(act)
     evaluate_act(recorded, task, seed, episodes, "vanilla")
     seen = np.stack([obs for obs, _ in recorded.seen])
-    chosen = np.stack([action for _, action in recorded.seen])
-    return np.round(seen[:, OBS_LAYOUT["k_d"]].astype(np.float64).ravel() * KD_MAX, 4), chosen[:, 3:].ravel()
+    k_d = seen[:, OBS_LAYOUT["k_d"]].astype(np.float64) * KD_MAX
+    chosen = np.stack([action for _, action in recorded.seen])[:, 3:].astype(np.float64)
+    if task_action_mode(task) == "target":
+        chosen = (0.5 * (np.clip(chosen, -1.0, 1.0) + 1.0) * KD_MAX - k_d) / KD_MAX
+    return np.round(k_d.ravel(), 4), chosen.ravel()
 
 
 def damping_field_table(fields) -> str:
@@ -303,16 +315,17 @@ def deviation_diagnosis(runs, episodes: int, starts=DEVIATION_STARTS, lengths=DE
 
     from slackrl.evaluation.episodes import evaluate_act, policy_act
     from slackrl.tasks.schedules import BEST_CONSTANT as best
+    from slackrl.tasks.schedules import task_action_mode
     from slackrl.train.policy import load_policy
 
     changes: dict[str, dict[int, list[float]]] = {}
     for run in trained_runs(runs).itertuples():
         policy = load_policy(run.policy_path)
-        plain = policy_act(policy)
+        plain, mode = policy_act(policy), task_action_mode(policy.task)
         own = [r.episode_return for r in evaluate_act(plain, policy.task, int(run.seed), episodes, "vanilla")]
         for length in lengths:
             for start in starts:
-                deviated = GainsHeld(plain, k_d=best.k_d, steps=range(start, start + length))
+                deviated = GainsHeld(plain, k_d=best.k_d, steps=range(start, start + length), action_mode=mode)
                 tested = evaluate_act(deviated, policy.task, int(run.seed), episodes, "vanilla")
                 changes.setdefault(run.method, {}).setdefault(length, []).extend(
                     r.episode_return - base for r, base in zip(tested, own))
@@ -380,7 +393,7 @@ def discounted_returns(seen, results, gamma: float, steps_left: int = 500, bonus
     return np.concatenate(out) if out else np.zeros(0)
 
 
-def critic_view(learner, seen, references) -> dict[str, float]:
+def critic_view(learner, seen, references, action_mode: str = "rate") -> dict[str, float]:
     """Member 0's critic along recorded (observation, action) pairs: min_i Q_i of the policy's actions, beside each of
     ``references`` ({name: the discounted return that followed each step, NaN where unknown}, :func:`discounted_returns`)
     over the steps where they are known; how much higher it rates the same actions with the k_d (or k_p) part replaced
@@ -395,7 +408,7 @@ def critic_view(learner, seen, references) -> dict[str, float]:
 
     obs = np.array([o for o, _ in seen])
     own = np.array([a for _, a in seen])
-    towards = np.array([action_towards(o, best.k_p, best.k_d) for o in obs], dtype=np.float32)
+    towards = np.array([action_towards(o, best.k_p, best.k_d, action_mode) for o in obs], dtype=np.float32)
     s = torch.as_tensor(obs)[None]
     a = torch.as_tensor(own)[None].requires_grad_()
     q = learner.critic(s, a).min(dim=1).values
@@ -431,6 +444,7 @@ def critic_diagnosis(runs, episodes: int) -> str:
     from slackrl.algo.learner import Learner
     from slackrl.errors import SlackrlError
     from slackrl.evaluation.episodes import evaluate_act, policy_act
+    from slackrl.tasks.schedules import task_action_mode
     from slackrl.train.checkpoint import load_checkpoint, load_learner_member_state
     from slackrl.train.envs import task_info
     from slackrl.train.policy import load_policy
@@ -458,7 +472,8 @@ def critic_diagnosis(runs, episodes: int) -> str:
             "the same with the entropy bonus −α E[ln π]": discounted_returns(
                 recorded.seen, tested, gamma, bonuses=[-alpha * r.sampled_log_pi for r in tested])}
         views.setdefault(run.method, []).append({"episode": saved.episodes,
-                                                 **critic_view(learner, recorded.seen, references)})
+                                                 **critic_view(learner, recorded.seen, references,
+                                                               task_action_mode(policy.task))})
     if not views:
         return ""
     columns = list(next(iter(views.values()))[0])

@@ -272,6 +272,24 @@ def test_the_damping_field_of_a_policy_that_always_raises_k_d_sits_at_the_upper_
     assert row[2].strip() == "0.0, –" and row[8].strip() == "100"  # never near 0; at the bound always pushing
 
 
+def test_under_target_gains_the_damping_field_gives_the_change_the_target_asks_for():
+    import numpy as np
+    from impedance import GainsHeld, damping_field
+
+    class Policy:
+        def __call__(self, obs):
+            return np.array([0.0] * 3 + [-0.6] * 3)  # k_d's target: 2 N s/m
+
+    k_d, change = damping_field(Policy(), "VariableImpedanceTarget-v0", 0, 1)
+    # k_d starts at 5 and closes 5 % of its distance to 2 per step: 2 + 3 · 0.95^t; the change asked for is the
+    # distance over the maximum, (2 − k_d) / 10, in units of the largest step (−0.3 at the start)
+    expected = 2.0 + 3.0 * 0.95 ** np.arange(4)
+    np.testing.assert_allclose(k_d[:12:3], expected, atol=1e-4)
+    np.testing.assert_allclose(change[:12:3], (2.0 - expected) / 10.0, atol=1e-5)
+    held = GainsHeld(Policy(), k_p=85.0, action_mode="target")  # its k_p actions name 85 of 100 N/m
+    np.testing.assert_allclose(held(np.zeros(32, dtype=np.float32)), [0.7] * 3 + [-0.6] * 3)
+
+
 def test_the_worker_memory_breakdown_reads_each_stage_of_a_fresh_worker():
     from worker_memory import table
 

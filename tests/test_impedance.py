@@ -17,6 +17,7 @@ from slackrl.tasks.impedance import (
     OBS_LAYOUT,
     VariableImpedanceEnv,
     apply_action,
+    apply_target,
     reward,
 )
 from slackrl.tasks.trajectory import AMPLITUDE_XY, AMPLITUDE_Z, OMEGA, ScriptedHuman, SineTrajectory
@@ -79,6 +80,42 @@ def test_each_step_moves_the_impedance_by_at_most_5_percent_and_keeps_it_in_rang
         up, down = apply_action(*up, np.ones(6)), apply_action(*down, -np.ones(6))
     np.testing.assert_allclose(up, ([100.0] * 3, [10.0] * 3))
     np.testing.assert_allclose(down, ([0.0] * 3, [0.0] * 3))
+
+
+def test_a_target_action_moves_each_gain_a_twentieth_of_the_way_and_never_more_than_5_percent():
+    k_p, k_d = np.full(3, 50.0), np.full(3, 5.0)
+    # by hand: target 100 (action 1) from 50 → 50 + 0.05 · 50; target 0 → 50 − 2.5; target 75 (action 0.5) → 51.25
+    np.testing.assert_allclose(apply_target(k_p, k_d, [1.0, -1.0, 0.5, 1.0, -1.0, 0.0]),
+                               ([52.5, 47.5, 51.25], [5.25, 4.75, 5.0]))
+    np.testing.assert_allclose(apply_target(k_p, k_d, [9.0, -9.0, 0.0, 0.0, 0.0, 0.0]),  # clipped to ±1 first
+                               ([52.5, 47.5, 50.0], [5.0] * 3))
+    # the largest step: from one bound with the target at the other, exactly the rate interface's 5 % of the maximum
+    np.testing.assert_allclose(apply_target(np.zeros(3), np.full(3, 10.0), [1.0] * 3 + [-1.0] * 3),
+                               ([5.0] * 3, [9.5] * 3))
+    held = (np.full(3, 30.0), np.full(3, 8.0))
+    for _ in range(300):  # a constant action holds the gains it names: 0.95^300 of the distance is left
+        held = apply_target(*held, [0.7] * 3 + [-0.6] * 3)
+    np.testing.assert_allclose(held, ([85.0] * 3, [2.0] * 3), atol=1e-5)
+
+
+def test_the_target_task_is_registered_with_its_interface_and_the_zero_action_is_fixed():
+    from slackrl.tasks.schedules import BEST_CONSTANT, action_towards, task_action_mode
+    from slackrl.train.envs import make_env, task_revision
+
+    assert task_action_mode("VariableImpedance-v0") == "rate" and task_action_mode("VariableImpedanceTarget-v0") == "target"
+    assert task_revision("VariableImpedanceTarget-v0") == task_revision("VariableImpedance-v0")
+    env = make_env("VariableImpedanceTarget-v0", payload_mass=0.5)  # a condition's kwargs keep the interface
+    assert env.unwrapped.action_mode == "target" and env.unwrapped.payload_mass == 0.5
+    obs, _ = env.reset(seed=0)
+    for _ in range(5):  # the neutral action, the Fixed baseline's, names the initial impedance: it holds
+        obs, *_ = env.step(np.zeros(6))
+    np.testing.assert_allclose(obs[OBS_LAYOUT["k_p"]], [KP_INIT / 100] * 3, atol=1e-7)
+    np.testing.assert_allclose(obs[OBS_LAYOUT["k_d"]], [KD_INIT / 10] * 3, atol=1e-7)
+    np.testing.assert_allclose(action_towards(obs, BEST_CONSTANT.k_p, BEST_CONSTANT.k_d, "target"),
+                               [0.7] * 3 + [-0.6] * 3)  # 85 of 100 N/m and 2 of 10 N s/m on [−1, 1]
+    env.close()
+    with pytest.raises(ValueError, match="action_mode = 'absolute': expected one of"):
+        VariableImpedanceEnv(action_mode="absolute")
 
 
 def test_the_env_applies_the_action_limits(env):

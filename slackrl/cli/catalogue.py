@@ -1,4 +1,4 @@
-"""`slackrl tasks`: the tasks slackrl knows (the paper's aliases and every task experiments.toml names), each with
+"""`slackrl tasks`: the tasks slackrl knows (the paper's aliases, its own and every task experiments.toml names), each with
 its aliases, action space, |A|, simulator and what it needs installed."""
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ from rich.text import Text
 
 from slackrl.config import TASK_ALIASES, resolve_task_name
 from slackrl.errors import SlackrlError
+from slackrl.revisions import TASK_REVISIONS
 
 NEEDS = {
     "MuJoCo": "mujoco (installed with slackrl)",
@@ -35,8 +36,9 @@ class TaskEntry:
 
 
 def known_task_ids(extra: Iterable[str] = ()) -> list[str]:
-    """The aliases' gymnasium ids and ``extra`` (ids or aliases, e.g. every task experiments.toml names)."""
-    return sorted({*TASK_ALIASES.values(), *(resolve_task_name(t) for t in extra)})
+    """The aliases' gymnasium ids, slackrl's own tasks and ``extra`` (ids or aliases, e.g. every task
+    experiments.toml names)."""
+    return sorted({*TASK_ALIASES.values(), *TASK_REVISIONS, *(resolve_task_name(t) for t in extra)})
 
 
 def describe(task: str) -> TaskEntry:

@@ -7,7 +7,8 @@ What the paper fixes:
   ω ∈ [0.1, 1]³, A, ω and ± drawn per episode and axis; p_ini the end-effector at the centre of the joint ranges;
   q_tar and q̇_tar from inverse kinematics; a joint PD servo with low gains; gravity compensation; an offset
   meant to cancel a shoulder gas spring; a task-space virtual spring and damper per axis on top.
-- RL sets k_p ∈ [0, 100]³ and k_d ∈ [0, 10]³; the 6-D action is their change per step, at most ±5 % of the maximum.
+- RL sets k_p ∈ [0, 100]³ and k_d ∈ [0, 10]³; the 6-D action is their change per step, at most ±5 % of the maximum
+  (``action_mode = "rate"``, the default and ``VariableImpedance-v0``'s).
 - Reward (eq. 14): r = exp(−Σ_i |τ_i|) − 1[‖p_tar − p_obs‖₂ > 0.05], τ the actuators' efforts.
 - State (32-D): per actuator angle, velocity, effort and temperature; observed and target end-effector positions;
   the current impedance.
@@ -44,6 +45,15 @@ What this simulation chooses where the paper is silent:
   gravity of the payload-free arm − gas-spring offset + Jᵀ (k_p ⊙ (p_tar − p_obs) + k_d ⊙ (ṗ_tar − ṗ_obs)),
   updated every 20 ms. The targets of a control period are those of its end; the reward compares them with the
   end-effector at that time.
+- ``VariableImpedanceTarget-v0`` (``action_mode = "target"``, not the paper's): the action names target gains
+  (−1 → 0, 1 → the maximum) and each gain moves 5 % of the way there per step (:func:`apply_target`), so a step
+  changes a gain by at most 5 % of its maximum, as in the paper's, and the zero action holds the initial impedance.
+  Why: under the paper's rate interface an interior gain is held only by actions that average exactly zero, and
+  the bounds absorb (an action pushing into a bound is clipped to no effect, so a critic cannot tell it from
+  holding still); trained policies let k_d random-walk between its bounds (docs/impedance.md, the damping field).
+  With targets, a constant action holds a constant impedance, wherever it lies, as in policies that output the
+  gains themselves (Martín-Martín et al., "Variable Impedance Control in End-Effector Space", IROS 2019).
+  Measured on one seed at 60 episodes it does not reach the best constant either (docs/impedance.md).
 - Initial impedance k_p = 50, k_d = 5 per axis (the centres of the ranges); the Fixed test keeps them.
 - Episodes: 1000 control steps (20 s, one period of the slowest sine). With Table I's effort and exceedance this
   length gives returns of Table I's order (Fixed: 1000 · (e^−3.47 − 0.0509) ≈ −20 against its −0.93; Proposal:
@@ -127,6 +137,21 @@ def apply_action(k_p: np.ndarray, k_d: np.ndarray, action: np.ndarray) -> tuple[
     return k_p, k_d
 
 
+def apply_target(k_p: np.ndarray, k_d: np.ndarray, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The impedance after one action of the ``target`` interface: the action names target gains, −1 → 0 and 1 → the
+    maximum, and each gain moves 5 % of the way there (a first-order filter with a 20-step time constant), so no
+    step changes it by more than 5 % of its maximum, as in :func:`apply_action`, and it never leaves its range."""
+    a = np.clip(np.asarray(action, dtype=np.float64).reshape(6), -1.0, 1.0)
+    k_p = k_p + STEP_FRACTION * (0.5 * (a[:3] + 1.0) * KP_MAX - k_p)
+    k_d = k_d + STEP_FRACTION * (0.5 * (a[3:] + 1.0) * KD_MAX - k_d)
+    return k_p, k_d
+
+
+ACTION_MODES = {"rate": apply_action, "target": apply_target}
+"""How an action changes the impedance: ``rate``, the paper's (the action is the change per step); ``target``, the
+action names the gains that the impedance then follows."""
+
+
 def chatter_torque(jac: np.ndarray, k_p: np.ndarray, k_d: np.ndarray, angle_noise: np.ndarray,
                    velocity_noise: np.ndarray) -> np.ndarray:
     """The joint torques that the sensor noise adds through the task-space impedance: −Jᵀ (k_p ⊙ J n_q + k_d ⊙ J n_q̇)
@@ -170,7 +195,10 @@ class VariableImpedanceEnv(gym.Env):
     trace_signals = TRACE_SIGNALS
 
     def __init__(self, payload_mass: float = 0.0, interaction: bool = False, episode_steps: int = EPISODE_STEPS,
-                 render_mode: str | None = None, width: int = 480, height: int = 368) -> None:
+                 render_mode: str | None = None, width: int = 480, height: int = 368,
+                 action_mode: str = "rate") -> None:
+        if action_mode not in ACTION_MODES:
+            raise ValueError(f"action_mode = {action_mode!r}: expected one of {sorted(ACTION_MODES)}")
         if payload_mass < 0:
             raise ValueError(f"payload_mass = {payload_mass}: expected a mass ≥ 0 kg")
         if episode_steps <= 0:
@@ -178,7 +206,8 @@ class VariableImpedanceEnv(gym.Env):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode = {render_mode!r}: expected one of {self.metadata['render_modes']}")
         self.payload_mass, self.interaction, self.episode_steps = float(payload_mass), bool(interaction), episode_steps
-        self.render_mode = render_mode
+        self.render_mode, self.action_mode = render_mode, action_mode
+        self._apply = ACTION_MODES[action_mode]
         self.model = build_model(self.payload_mass)
         self.data = mujoco.MjData(self.model)
         self.kinematics = ArmKinematics(build_model(0.0))
@@ -223,7 +252,7 @@ class VariableImpedanceEnv(gym.Env):
         return self._observation(), {}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        self.k_p, self.k_d = apply_action(self.k_p, self.k_d, action)
+        self.k_p, self.k_d = self._apply(self.k_p, self.k_d, action)
         self.t = (self.steps + 1) * CONTROL_PERIOD
         self._new_targets()
         self._feedforward = self._feed_forward()

@@ -1,7 +1,8 @@
 """Scripted impedance schedules for ``VariableImpedance-v0``: what the task allows without learning.
 
 A schedule names the gains it wants from the observation alone; :func:`action_towards` turns that into the
-task's action (the change per step, at most ±5 % of the maximum, so a new target takes up to 20 steps to reach).
+task's action (the change per step, at most ±5 % of the maximum, so a new target takes up to 20 steps to reach; or,
+with ``action_mode = "target"``, the target itself, which the impedance follows with a 20-step time constant).
 :class:`Constant` holds one k_p and one k_d on every axis (Fixed is ``Constant(50, 5)``); :class:`ErrorScaled`
 is the simplest state-dependent schedule: soft while the arm tracks, stiffer and more damped as the tracking error
 grows towards the threshold. ``python -m slackrl.tasks.schedules`` regenerates the table in docs/impedance.md.
@@ -16,7 +17,7 @@ from typing import Iterable, Protocol, Sequence
 
 import numpy as np
 
-from slackrl.tasks.impedance import KD_MAX, KP_MAX, OBS_LAYOUT, STEP_FRACTION, VariableImpedanceEnv
+from slackrl.tasks.impedance import ACTION_MODES, KD_MAX, KP_MAX, OBS_LAYOUT, STEP_FRACTION, VariableImpedanceEnv
 
 SEEDS = tuple(range(100, 106))
 """The env seeds of the trajectories the table is measured on."""
@@ -85,12 +86,23 @@ ERROR_SCALED = ErrorScaled(Constant(85.0, 1.5), Constant(100.0, 4.0), start=0.5,
 the threshold, stiffer and more damped as it nears it."""
 
 
-def action_towards(obs: np.ndarray, k_p: float, k_d: float) -> np.ndarray:
-    """The action that moves the observed impedance towards (k_p, k_d) on every axis, as far as one step may."""
-    now = np.concatenate([obs[OBS_LAYOUT["k_p"]] * KP_MAX, obs[OBS_LAYOUT["k_d"]] * KD_MAX]).astype(np.float64)
+def action_towards(obs: np.ndarray, k_p: float, k_d: float, action_mode: str = "rate") -> np.ndarray:
+    """The action that moves the observed impedance towards (k_p, k_d) on every axis: under the ``rate`` interface
+    as far as one step may, under ``target`` the action that names them."""
+    maxima = np.array([KP_MAX] * 3 + [KD_MAX] * 3)
     wanted = np.array([k_p] * 3 + [k_d] * 3)
-    span = STEP_FRACTION * np.array([KP_MAX] * 3 + [KD_MAX] * 3)
-    return np.clip((wanted - now) / span, -1.0, 1.0)
+    if action_mode == "target":
+        return np.clip(2.0 * wanted / maxima - 1.0, -1.0, 1.0)
+    now = np.concatenate([obs[OBS_LAYOUT["k_p"]] * KP_MAX, obs[OBS_LAYOUT["k_d"]] * KD_MAX]).astype(np.float64)
+    return np.clip((wanted - now) / (STEP_FRACTION * maxima), -1.0, 1.0)
+
+
+def task_action_mode(task: str) -> str:
+    """The action interface (``rate`` or ``target``) of a registered variable-impedance task, by gymnasium id (as
+    runs store it)."""
+    import gymnasium as gym
+
+    return str(gym.spec(task).kwargs.get("action_mode", "rate"))
 
 
 def rollout(schedule: Schedule, env: VariableImpedanceEnv, seed: int) -> dict[str, float]:
@@ -98,7 +110,7 @@ def rollout(schedule: Schedule, env: VariableImpedanceEnv, seed: int) -> dict[st
     obs, _ = env.reset(seed=seed)
     total, done, info = 0.0, False, {}
     while not done:
-        obs, r, terminated, truncated, info = env.step(action_towards(obs, *schedule.gains(obs)))
+        obs, r, terminated, truncated, info = env.step(action_towards(obs, *schedule.gains(obs), env.action_mode))
         total += r
         done = terminated or truncated
     return {"return": total, **info["metrics"]}
@@ -142,12 +154,15 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="Scripted impedance schedules on VariableImpedance-v0's Vanilla"
                                      " test: every constant of a grid, then the error-scaled schedule.")
     parser.add_argument("--seeds", type=int, default=len(SEEDS), help="trajectories (seeds 100, 101, ...)")
+    parser.add_argument("--action-mode", choices=sorted(ACTION_MODES), default="rate",
+                        help="the task's action interface: rate (VariableImpedance-v0, the paper's) or target"
+                             " (VariableImpedanceTarget-v0)")
     args = parser.parse_args(argv)
     if args.seeds < 1:
         print(f"--seeds {args.seeds}: expected a positive number of trajectories", file=sys.stderr)
         return 2
     seeds = tuple(range(SEEDS[0], SEEDS[0] + args.seeds))
-    rows = evaluate([*constant_grid(), ERROR_SCALED], seeds)
+    rows = evaluate([*constant_grid(), ERROR_SCALED], seeds, action_mode=args.action_mode)
     print(markdown(sorted(rows, key=lambda row: -row["return"])))
     print(f"best constant: {best(rows[:-1])['name']}")
     return 0
