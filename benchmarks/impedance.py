@@ -56,12 +56,22 @@ def best_constant_return(tests) -> float:
     """The mean return of the best scripted constant impedance on the very trajectories of the Vanilla tests (the
     same env seeds, so the comparison is paired)."""
     from slackrl.evaluation.episodes import episode_seed
-    from slackrl.tasks.schedules import BEST_CONSTANT, evaluate, task_action_mode
+    from slackrl.tasks.schedules import BEST_CONSTANT, evaluate
 
     vanilla = tests[(tests["kind"] == "vanilla") & (tests["method"] == "fixed")]
     seeds = [episode_seed(int(s), int(e), "vanilla") for s, e in zip(vanilla["seed"], vanilla["episode"])]
     mode = task_action_mode(str(vanilla["task"].iloc[0]))
     return evaluate([BEST_CONSTANT], seeds, action_mode=mode)[0]["return"]
+
+
+def task_action_mode(task: str) -> str:
+    """The action interface (``rate`` or ``target``) of a variable-impedance task, by gymnasium id or alias."""
+    import gymnasium as gym
+
+    import slackrl.tasks  # noqa: F401  (registers them)
+    from slackrl.config import resolve_task_name
+
+    return str(gym.spec(resolve_task_name(task)).kwargs.get("action_mode", "rate"))
 
 
 def method_label(method: str) -> str:
@@ -187,7 +197,6 @@ def variants_table(runs, episodes: int, variants) -> str:
     import numpy as np
 
     from slackrl.evaluation.episodes import evaluate_act, policy_act
-    from slackrl.tasks.schedules import task_action_mode
     from slackrl.train.policy import load_policy
 
     rows: dict[str, dict[str, list[tuple[float, ...]]]] = {}
@@ -239,7 +248,6 @@ def damping_field(act, task: str, seed: int, episodes: int):
 
     from slackrl.evaluation.episodes import evaluate_act
     from slackrl.tasks.impedance import KD_MAX, OBS_LAYOUT
-    from slackrl.tasks.schedules import task_action_mode
 
     recorded = Recorded(act)
     evaluate_act(recorded, task, seed, episodes, "vanilla")
@@ -315,7 +323,6 @@ def deviation_diagnosis(runs, episodes: int, starts=DEVIATION_STARTS, lengths=DE
 
     from slackrl.evaluation.episodes import evaluate_act, policy_act
     from slackrl.tasks.schedules import BEST_CONSTANT as best
-    from slackrl.tasks.schedules import task_action_mode
     from slackrl.train.policy import load_policy
 
     changes: dict[str, dict[int, list[float]]] = {}
@@ -444,7 +451,6 @@ def critic_diagnosis(runs, episodes: int) -> str:
     from slackrl.algo.learner import Learner
     from slackrl.errors import SlackrlError
     from slackrl.evaluation.episodes import evaluate_act, policy_act
-    from slackrl.tasks.schedules import task_action_mode
     from slackrl.train.checkpoint import load_checkpoint, load_learner_member_state
     from slackrl.train.envs import task_info
     from slackrl.train.policy import load_policy

@@ -274,7 +274,7 @@ def test_the_damping_field_of_a_policy_that_always_raises_k_d_sits_at_the_upper_
 
 def test_under_target_gains_the_damping_field_gives_the_change_the_target_asks_for():
     import numpy as np
-    from impedance import GainsHeld, damping_field
+    from impedance import GainsHeld, damping_field, task_action_mode
 
     class Policy:
         def __call__(self, obs):
@@ -286,6 +286,7 @@ def test_under_target_gains_the_damping_field_gives_the_change_the_target_asks_f
     expected = 2.0 + 3.0 * 0.95 ** np.arange(4)
     np.testing.assert_allclose(k_d[:12:3], expected, atol=1e-4)
     np.testing.assert_allclose(change[:12:3], (2.0 - expected) / 10.0, atol=1e-5)
+    assert task_action_mode("ImpedanceM") == "rate" and task_action_mode("VariableImpedanceTarget-v0") == "target"
     held = GainsHeld(Policy(), k_p=85.0, action_mode="target")  # its k_p actions name 85 of 100 N/m
     np.testing.assert_allclose(held(np.zeros(32, dtype=np.float32)), [0.7] * 3 + [-0.6] * 3)
 

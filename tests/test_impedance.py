@@ -99,10 +99,10 @@ def test_a_target_action_moves_each_gain_a_twentieth_of_the_way_and_never_more_t
 
 
 def test_the_target_task_is_registered_with_its_interface_and_the_zero_action_is_fixed():
-    from slackrl.tasks.schedules import BEST_CONSTANT, action_towards, task_action_mode
+    from slackrl.tasks.schedules import BEST_CONSTANT, action_towards
     from slackrl.train.envs import make_env, task_revision
 
-    assert task_action_mode("VariableImpedance-v0") == "rate" and task_action_mode("VariableImpedanceTarget-v0") == "target"
+    assert make_env("ImpedanceM").unwrapped.action_mode == "rate"
     assert task_revision("VariableImpedanceTarget-v0") == task_revision("VariableImpedance-v0")
     env = make_env("VariableImpedanceTarget-v0", payload_mass=0.5)  # a condition's kwargs keep the interface
     assert env.unwrapped.action_mode == "target" and env.unwrapped.payload_mass == 0.5

@@ -97,14 +97,6 @@ def action_towards(obs: np.ndarray, k_p: float, k_d: float, action_mode: str = "
     return np.clip((wanted - now) / (STEP_FRACTION * maxima), -1.0, 1.0)
 
 
-def task_action_mode(task: str) -> str:
-    """The action interface (``rate`` or ``target``) of a registered variable-impedance task, by gymnasium id (as
-    runs store it)."""
-    import gymnasium as gym
-
-    return str(gym.spec(task).kwargs.get("action_mode", "rate"))
-
-
 def rollout(schedule: Schedule, env: VariableImpedanceEnv, seed: int) -> dict[str, float]:
     """One episode under ``schedule``: its return and the task's episode metrics."""
     obs, _ = env.reset(seed=seed)
