@@ -247,15 +247,16 @@ def damping_field(act, task: str, seed: int, episodes: int):
     import numpy as np
 
     from slackrl.evaluation.episodes import evaluate_act
-    from slackrl.tasks.impedance import KD_MAX, OBS_LAYOUT
+    from slackrl.tasks.impedance import KD_MAX, OBS_LAYOUT, target_gains
 
     recorded = Recorded(act)
     evaluate_act(recorded, task, seed, episodes, "vanilla")
     seen = np.stack([obs for obs, _ in recorded.seen])
     k_d = seen[:, OBS_LAYOUT["k_d"]].astype(np.float64) * KD_MAX
-    chosen = np.stack([action for _, action in recorded.seen])[:, 3:].astype(np.float64)
+    actions = np.stack([action for _, action in recorded.seen]).astype(np.float64)
+    chosen = actions[:, 3:]
     if task_action_mode(task) == "target":
-        chosen = (0.5 * (np.clip(chosen, -1.0, 1.0) + 1.0) * KD_MAX - k_d) / KD_MAX
+        chosen = (target_gains(actions)[1] - k_d) / KD_MAX
     return np.round(k_d.ravel(), 4), chosen.ravel()
 
 

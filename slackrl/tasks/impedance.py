@@ -128,10 +128,15 @@ def reward(effort: np.ndarray, p_tar: np.ndarray, p_obs: np.ndarray, threshold: 
     return math.exp(-float(np.abs(effort).sum())) - penalty
 
 
+def clipped(action: np.ndarray) -> np.ndarray:
+    """The 6-D action as float64, each component clipped to [−1, 1]."""
+    return np.clip(np.asarray(action, dtype=np.float64).reshape(6), -1.0, 1.0)
+
+
 def apply_action(k_p: np.ndarray, k_d: np.ndarray, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The impedance after one action: each component moves by at most ±5 % of its maximum (actions are clipped
     to [−1, 1]), and k_p, k_d stay in [0, 100] and [0, 10]."""
-    a = np.clip(np.asarray(action, dtype=np.float64).reshape(6), -1.0, 1.0)
+    a = clipped(action)
     k_p = np.clip(k_p + a[:3] * STEP_FRACTION * KP_MAX, 0.0, KP_MAX)
     k_d = np.clip(k_d + a[3:] * STEP_FRACTION * KD_MAX, 0.0, KD_MAX)
     return k_p, k_d
@@ -141,10 +146,15 @@ def apply_target(k_p: np.ndarray, k_d: np.ndarray, action: np.ndarray) -> tuple[
     """The impedance after one action of the ``target`` interface: the action names target gains, −1 → 0 and 1 → the
     maximum, and each gain moves 5 % of the way there (a first-order filter with a 20-step time constant), so no
     step changes it by more than 5 % of its maximum, as in :func:`apply_action`, and it never leaves its range."""
-    a = np.clip(np.asarray(action, dtype=np.float64).reshape(6), -1.0, 1.0)
-    k_p = k_p + STEP_FRACTION * (0.5 * (a[:3] + 1.0) * KP_MAX - k_p)
-    k_d = k_d + STEP_FRACTION * (0.5 * (a[3:] + 1.0) * KD_MAX - k_d)
-    return k_p, k_d
+    target_p, target_d = target_gains(clipped(action))
+    return k_p + STEP_FRACTION * (target_p - k_p), k_d + STEP_FRACTION * (target_d - k_d)
+
+
+def target_gains(action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The k_p and k_d that actions of the ``target`` interface name (shape (..., 6), clipped to [−1, 1]): −1 → 0,
+    1 → the maximum."""
+    a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+    return 0.5 * (a[..., :3] + 1.0) * KP_MAX, 0.5 * (a[..., 3:] + 1.0) * KD_MAX
 
 
 ACTION_MODES = {"rate": apply_action, "target": apply_target}
