@@ -52,16 +52,32 @@ def just_trained_config(configs) -> str:
     return str(configs.loc[configs["latest"], "config_hash"].iloc[0])
 
 
-def best_constant_return(tests) -> float:
-    """The mean return of the best scripted constant impedance on the very trajectories of the Vanilla tests (the
-    same env seeds, so the comparison is paired)."""
+def best_constant_returns(tests):
+    """The return of the best scripted constant impedance on each trajectory of the Vanilla tests (the same env
+    seeds, so the comparison is paired), indexed by the tests' (seed, episode)."""
+    import pandas as pd
+
     from slackrl.evaluation.episodes import episode_seed
     from slackrl.tasks.schedules import BEST_CONSTANT, evaluate
 
     vanilla = tests[(tests["kind"] == "vanilla") & (tests["method"] == "fixed")]
-    seeds = [episode_seed(int(s), int(e), "vanilla") for s, e in zip(vanilla["seed"], vanilla["episode"])]
+    keys = list(zip(vanilla["seed"].astype(int), vanilla["episode"].astype(int)))
     mode = task_action_mode(str(vanilla["task"].iloc[0]))
-    return evaluate([BEST_CONSTANT], seeds, action_mode=mode)[0]["return"]
+    returns = evaluate([BEST_CONSTANT], [episode_seed(s, e, "vanilla") for s, e in keys], action_mode=mode)[0]
+    return pd.Series(returns["returns"], index=pd.MultiIndex.from_tuples(keys, names=["seed", "episode"]))
+
+
+def gap_closed_per_seed(tests, best) -> str:
+    """Per method and training seed, the share of the gap from Fixed to the best constant (``best``, from
+    :func:`best_constant_returns`) its Vanilla tests close, each seed against both on its own trajectories."""
+    vanilla = tests[tests["kind"] == "vanilla"].groupby(["method", "seed"])["episode_return"].mean()
+    bar = best.groupby(level="seed").mean()
+    parts = []
+    for method in ("sac", "slack"):
+        shares = [(vanilla[method, seed] - vanilla["fixed", seed]) / (bar[seed] - vanilla["fixed", seed])
+                  for seed in bar.index if (method, seed) in vanilla and ("fixed", seed) in vanilla]
+        parts.append(f"{method_label(method)} {', '.join(f'{share:.0%}' for share in shares)}")
+    return "per seed, each against Fixed and the best constant on its own trajectories: " + "; ".join(parts)
 
 
 def task_action_mode(task: str) -> str:
@@ -603,7 +619,9 @@ def main(argv: list[str] | None = None) -> int:
     if table.empty:
         print(f"no condition tests of experiment {args.experiment!r} in {args.db}", file=sys.stderr)
         return 1
-    ok, verdict = vanilla_check(table, best_constant_return(tests))
+    best = best_constant_returns(tests)
+    ok, verdict = vanilla_check(table, float(best.mean()))
+    verdict += f"; {gap_closed_per_seed(tests, best)}"
     ours = condition_table.markdown(table)
     curve = curves(results.episodes(args.db, args.experiment, config_hash=trained))
     experiment_runs = results.runs(args.db, args.experiment, config_hash=trained)

@@ -206,6 +206,21 @@ def test_the_impedance_check_needs_both_methods_at_the_best_constant_and_says_ho
     assert not ok and text == "no Vanilla tests of slack"
 
 
+def test_the_impedance_check_gives_each_seeds_share_of_the_gap_against_its_own_trajectories():
+    import pandas as pd
+    from impedance import gap_closed_per_seed
+
+    returns = {"fixed": [-50, -30, 0, 0], "sac": [10, 30, 25, 25], "slack": [40, 40, 60, 40]}
+    tests = pd.DataFrame([{"kind": "vanilla", "method": m, "seed": seed, "episode": episode, "episode_return": r}
+                          for m, values in returns.items()
+                          for (seed, episode), r in zip([(0, 0), (0, 1), (1, 0), (1, 1)], values)]
+                         + [{"kind": "weight", "method": "sac", "seed": 0, "episode": 0, "episode_return": 999.0}])
+    best = pd.Series([50.0, 50.0, 40.0, 60.0],
+                     index=pd.MultiIndex.from_tuples([(0, 0), (0, 1), (1, 0), (1, 1)], names=["seed", "episode"]))
+    # seed 0: (20 + 40) / (50 + 40) = 67 %, (40 + 40) / 90 = 89 %; seed 1: 25 / 50 = 50 %, 50 / 50 = 100 %
+    assert gap_closed_per_seed(tests, best).endswith(": SAC 67%, 50%; Proposal 89%, 100%")
+
+
 def test_holding_one_gain_replaces_only_its_three_actions_with_the_step_towards_the_held_value():
     import numpy as np
     from impedance import GainsHeld
