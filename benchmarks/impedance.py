@@ -232,13 +232,20 @@ def variants_table(runs, episodes: int, variants) -> str:
 
 
 def weight_diagnosis(runs, episodes: int) -> str:
-    """Why trained policies fail the Weight test: Vanilla, Weight, and Weight with the payload's torque taken out of
-    the efforts the policy observes. If the last is close to Vanilla, the policy fails on inputs it never saw, not
-    on the payload's physics."""
+    """Why trained policies fail the Weight test: Vanilla, Weight, Weight with the payload's torque taken out of the
+    efforts the policy observes, and Weight with one of the two gains held at the best constant's. If the third is
+    close to Vanilla, the policy fails on inputs it never saw, not on the payload's physics; the last two say which
+    of its schedules, stiffness or damping, the payload exposes."""
+    from slackrl.tasks.schedules import BEST_CONSTANT as best
+
     payload = {"payload_mass": 0.5}
-    return variants_table(runs, episodes, lambda plain, _mode: {
+    return variants_table(runs, episodes, lambda plain, mode: {
         "Vanilla": (plain, "vanilla", {}), "Weight": (plain, "weight", payload),
-        "Weight, efforts without the payload's torque": (EffortsWithoutPayload(plain, 0.5), "weight", payload)})
+        "Weight, efforts without the payload's torque": (EffortsWithoutPayload(plain, 0.5), "weight", payload),
+        f"Weight, its k_p with k_d held at {best.k_d:g}": (GainsHeld(plain, k_d=best.k_d, action_mode=mode), "weight",
+                                                          payload),
+        f"Weight, its k_d with k_p held at {best.k_p:g}": (GainsHeld(plain, k_p=best.k_p, action_mode=mode), "weight",
+                                                          payload)})
 
 
 def gains_diagnosis(runs, episodes: int) -> str:
@@ -571,7 +578,8 @@ def section(experiment: str, command: str, budget: str, ours: str, verdict: str,
            " it:",
            "", critic.rstrip(), ""] if critic else []),
         "The Weight test, diagnosed (the same trajectories; mean (SD) over seeds × test episodes): the trained policies"
-        " again, observing the efforts less the payload's gravity torque J(q)ᵀ(−m g):",
+        " again, observing the efforts less the payload's gravity torque J(q)ᵀ(−m g), and with one gain held at the"
+        " best constant's:",
         "",
         weight.rstrip(),
         "",

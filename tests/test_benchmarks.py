@@ -415,9 +415,10 @@ def test_the_critic_diagnosis_reads_a_kept_final_checkpoint(tmp_path, one_torch_
     assert critic_diagnosis(results.runs(db, "kept"), 1) == ""
 
 
-def test_a_deviation_of_no_steps_changes_nothing_and_one_of_the_whole_episode_is_the_held_damping(
-        tmp_path, one_torch_thread):
-    from impedance import deviation_diagnosis, gains_diagnosis
+@pytest.fixture(scope="module")
+def one_trained_impedance_run(tmp_path_factory):
+    """The runs table of one tiny proposal run on ImpedanceM (one episode, 16 hidden units), for the diagnoses."""
+    import torch
 
     from slackrl.experiments import Budget, Experiment
     from slackrl.store import results
@@ -425,17 +426,45 @@ def test_a_deviation_of_no_steps_changes_nothing_and_one_of_the_whole_episode_is
 
     experiment = Experiment("deviation", ("ImpedanceM",), ("slack",), (0,), Budget("episodes", 1),
                             overrides={"hidden": [16], "batch_size": 16, "learning_starts": 900}, test_episodes=2)
-    db = tmp_path / "db.sqlite"
-    run_experiment(experiment, str(db), SweepOptions(workers=1, device="cpu", results_dir=str(tmp_path)))
-    runs = results.runs(db)
+    folder = tmp_path_factory.mktemp("impedance")
+    db = folder / "db.sqlite"
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as the one_torch_thread fixture, for the whole module's use
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(torch, "set_num_threads", lambda n: None)
+        run_experiment(experiment, str(db), SweepOptions(workers=1, device="cpu", results_dir=str(folder)))
+    torch.set_num_threads(threads)
+    return results.runs(db)
 
-    def returns(table: str) -> list[float]:  # each row's first mean, after the method and the variant
-        return [float(line.split("|")[3].split()[0]) for line in table.splitlines() if line.startswith("| Pro")]
 
-    none, whole = returns(deviation_diagnosis(runs, 2, starts=(0,), lengths=(0, 1000)))
+def proposal_rows(table: str) -> dict[str, list[float]]:
+    """A diagnosis table's proposal rows by their variant (the second cell): each later cell's mean."""
+    return {line.split("|")[2].strip(): [float(cell.split()[0]) for cell in line.split("|")[3:-1]]
+            for line in table.splitlines() if line.startswith("| Pro")}
+
+
+def test_a_deviation_of_no_steps_changes_nothing_and_one_of_the_whole_episode_is_the_held_damping(
+        one_trained_impedance_run):
+    from impedance import deviation_diagnosis, gains_diagnosis
+
+    none, whole = (row[0] for row in proposal_rows(deviation_diagnosis(one_trained_impedance_run, 2, starts=(0,),
+                                                                        lengths=(0, 1000))).values())
     assert none == 0.0  # the same trajectory step for step: noise and target do not depend on the gains
-    own, held_k_d, _ = returns(gains_diagnosis(runs, 2))  # the damping held for the whole episode, another way
+    gains = proposal_rows(gains_diagnosis(one_trained_impedance_run, 2))  # the damping held for the whole episode
+    own, held_k_d = gains["Vanilla, the policy's own gains"][0], gains["Vanilla, its k_p with k_d held at 2"][0]
     assert whole == pytest.approx(held_k_d - own, abs=0.011)
+
+
+def test_the_weight_diagnosis_holds_each_gain_in_turn_under_the_payload(one_trained_impedance_run):
+    from impedance import gains_diagnosis, weight_diagnosis
+
+    rows = proposal_rows(weight_diagnosis(one_trained_impedance_run, 2))
+    assert rows["Vanilla"] == proposal_rows(gains_diagnosis(one_trained_impedance_run, 2))[
+        "Vanilla, the policy's own gains"]  # the same policy on the same trajectories, by another table
+    for held in ("Weight, its k_p with k_d held at 2", "Weight, its k_d with k_p held at 85"):
+        assert rows[held][0] != rows["Weight"][0]
+    assert rows["Weight, its k_p with k_d held at 2"][3] == pytest.approx(2.0, abs=0.1)  # k_d [N s/m]
+    assert rows["Weight, its k_p with k_d held at 2"][4] == 0.0  # never near a bound
 
 
 def test_the_clock_keeps_each_runs_first_episode_end_as_its_start_up():
