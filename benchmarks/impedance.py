@@ -76,7 +76,7 @@ def gap_closed_per_seed(tests, best) -> str:
     for method in ("sac", "slack"):
         shares = [(vanilla[method, seed] - vanilla["fixed", seed]) / (bar[seed] - vanilla["fixed", seed])
                   for seed in bar.index if (method, seed) in vanilla and ("fixed", seed) in vanilla]
-        parts.append(f"{method_label(method)} {', '.join(f'{share:.0%}' for share in shares)}")
+        parts.append(f"{method_label(method)} {', '.join(f'{share:.0%}' for share in shares) or 'no Vanilla tests'}")
     return "per seed, each against Fixed and the best constant on its own trajectories: " + "; ".join(parts)
 
 

@@ -219,6 +219,7 @@ def test_the_impedance_check_gives_each_seeds_share_of_the_gap_against_its_own_t
                      index=pd.MultiIndex.from_tuples([(0, 0), (0, 1), (1, 0), (1, 1)], names=["seed", "episode"]))
     # seed 0: (20 + 40) / (50 + 40) = 67 %, (40 + 40) / 90 = 89 %; seed 1: 25 / 50 = 50 %, 50 / 50 = 100 %
     assert gap_closed_per_seed(tests, best).endswith(": SAC 67%, 50%; Proposal 89%, 100%")
+    assert gap_closed_per_seed(tests[tests["method"] != "slack"], best).endswith("; Proposal no Vanilla tests")
 
 
 def test_holding_one_gain_replaces_only_its_three_actions_with_the_step_towards_the_held_value():
