@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
+import itertools
 import os
 import platform
 import subprocess
@@ -335,31 +336,81 @@ DEVIATION_LENGTHS = (1, 16, 100)
 seconds."""
 
 
+def one_step(act, env, obs, low, high) -> tuple:
+    """``act``'s step in ``env`` from ``obs``: the next observation, the reward and whether the episode ended."""
+    from slackrl.train.envs import env_action
+
+    obs, reward, terminated, truncated, _ = env.step(env_action(act(obs), low, high, False))
+    return obs, float(reward), bool(terminated or truncated)
+
+
+def rest_of_episode(act, env, obs, low, high) -> float:
+    """The return that ``act`` collects in ``env`` from ``obs`` to the episode's end."""
+    total, done = 0.0, False
+    while not done:
+        obs, reward, done = one_step(act, env, obs, low, high)
+        total += reward
+    return total
+
+
+def deviation_changes(act, task: str, run_seed: int, episodes: int, k_d: float, starts, lengths,
+                      action_mode: str = "rate") -> dict[int, list[float]]:
+    """Per deviation length, the change of the return of each of the run's first ``episodes`` Vanilla test
+    trajectories and each start (trajectory by trajectory, its starts in turn) when ``act``'s k_d actions are
+    replaced by the step towards ``k_d`` for that many steps from that start (:class:`GainsHeld` with ``steps``).
+    The environment is copied at each start, and every deviation from it goes on from a copy of its own: the steps
+    before a start run once per trajectory rather than once per deviation (the environment, its noise stream
+    included, is deterministic given its state)."""
+    import contextlib
+    import copy
+
+    import numpy as np
+    import torch
+
+    from slackrl.evaluation.episodes import episode_seed
+    from slackrl.train.envs import make_env
+
+    changes: dict[int, list[float]] = {length: [] for length in lengths}
+    with contextlib.closing(make_env(task)) as env, torch.no_grad():
+        low = np.asarray(env.action_space.low, dtype=np.float64).reshape(-1)
+        high = np.asarray(env.action_space.high, dtype=np.float64).reshape(-1)
+        for episode in range(episodes):
+            obs, _ = env.reset(seed=episode_seed(run_seed, episode, "vanilla"))
+            branches, own, step, done = [], 0.0, 0, False  # a branch: start, environment, observation, return so far
+            while not done:
+                if step in starts:
+                    branches.append((step, copy.deepcopy(env), obs, own))
+                obs, reward, done = one_step(act, env, obs, low, high)
+                own, step = own + reward, step + 1
+            for (start, saved, saved_obs, before), length in itertools.product(branches, lengths):
+                deviated = GainsHeld(act, k_d=k_d, steps=range(start, start + length), action_mode=action_mode)
+                deviated.step = start
+                changes[length].append(before + rest_of_episode(deviated, copy.deepcopy(saved), saved_obs, low, high)
+                                       - own)
+    return changes
+
+
 def deviation_diagnosis(runs, episodes: int, starts=DEVIATION_STARTS, lengths=DEVIATION_LENGTHS) -> str:
     """What a deviation of a few steps towards the best constant's damping is worth under the policy's own
     continuation, the comparison policy improvement makes: each trained policy on its Vanilla test trajectories,
     once as itself and once per start and length with its k_d actions replaced by the step towards the best
-    constant's k_d for that many steps (:class:`GainsHeld` with ``steps``). A trajectory's noise and target do not
-    depend on the gains, so the return's change on the same trajectory is the deviation's whole effect. Per method
-    and length: the mean (SD) over seeds × trajectories × starts of that change, and the share of deviations that
-    raised the return."""
+    constant's k_d for that many steps (:func:`deviation_changes`). A trajectory's noise and target do not depend on
+    the gains, so the return's change on the same trajectory is the deviation's whole effect. Per method and length:
+    the mean (SD) over seeds × trajectories × starts of that change, and the share of deviations that raised the
+    return."""
     import numpy as np
 
-    from slackrl.evaluation.episodes import evaluate_act, policy_act
+    from slackrl.evaluation.episodes import policy_act
     from slackrl.tasks.schedules import BEST_CONSTANT as best
     from slackrl.train.policy import load_policy
 
     changes: dict[str, dict[int, list[float]]] = {}
     for run in trained_runs(runs).itertuples():
         policy = load_policy(run.policy_path)
-        plain, mode = policy_act(policy), task_action_mode(policy.task)
-        own = [r.episode_return for r in evaluate_act(plain, policy.task, int(run.seed), episodes, "vanilla")]
-        for length in lengths:
-            for start in starts:
-                deviated = GainsHeld(plain, k_d=best.k_d, steps=range(start, start + length), action_mode=mode)
-                tested = evaluate_act(deviated, policy.task, int(run.seed), episodes, "vanilla")
-                changes.setdefault(run.method, {}).setdefault(length, []).extend(
-                    r.episode_return - base for r, base in zip(tested, own))
+        by_length = deviation_changes(policy_act(policy), policy.task, int(run.seed), episodes, best.k_d, starts,
+                                      lengths, task_action_mode(policy.task))
+        for length, values in by_length.items():
+            changes.setdefault(run.method, {}).setdefault(length, []).extend(values)
     lines = [f"| Method | steps of k_d moved towards {best.k_d:g} | return change [-] | deviations that raised the"
              " return [%] |", "|---|---|---|---|"]
     for method, by_length in changes.items():

@@ -456,6 +456,27 @@ def test_a_deviation_of_no_steps_changes_nothing_and_one_of_the_whole_episode_is
     assert whole == pytest.approx(held_k_d - own, abs=0.011)
 
 
+def test_a_deviation_from_a_copy_of_the_environment_changes_the_return_as_a_replay_from_the_first_step(
+        one_trained_impedance_run):
+    from impedance import GainsHeld, deviation_changes
+
+    from slackrl.evaluation.episodes import evaluate_act, policy_act
+    from slackrl.train.policy import load_policy
+
+    run = one_trained_impedance_run[one_trained_impedance_run["method"] == "slack"].iloc[0]
+    act = policy_act(load_policy(run.policy_path))
+    changes = deviation_changes(act, "ImpedanceM", int(run.seed), 2, 3.0, starts=(3, 40), lengths=(5, 100))
+    own = [r.episode_return for r in evaluate_act(act, "ImpedanceM", int(run.seed), 2, "vanilla")]
+    for length in (5, 100):
+        replayed = {start: [r.episode_return - base for r, base in zip(evaluate_act(
+            GainsHeld(act, k_d=3.0, steps=range(start, start + length)), "ImpedanceM", int(run.seed), 2, "vanilla"),
+            own)] for start in (3, 40)}
+        branched = changes[length]  # per trajectory, its starts in turn
+        assert branched == pytest.approx([replayed[3][0], replayed[40][0], replayed[3][1], replayed[40][1]],
+                                         abs=1e-9)
+        assert any(abs(change) > 1e-6 for change in branched)  # the deviations do change the return
+
+
 def test_the_weight_diagnosis_holds_each_gain_in_turn_under_the_payload(one_trained_impedance_run):
     from impedance import gains_diagnosis, weight_diagnosis
 

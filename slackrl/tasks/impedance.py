@@ -146,7 +146,7 @@ def apply_target(k_p: np.ndarray, k_d: np.ndarray, action: np.ndarray) -> tuple[
     """The impedance after one action of the ``target`` interface: the action names target gains, −1 → 0 and 1 → the
     maximum, and each gain moves 5 % of the way there (a first-order filter with a 20-step time constant), so no
     step changes it by more than 5 % of its maximum, as in :func:`apply_action`, and it never leaves its range."""
-    target_p, target_d = target_gains(clipped(action))
+    target_p, target_d = target_gains(np.reshape(action, 6))  # which clips it to [−1, 1]
     return k_p + STEP_FRACTION * (target_p - k_p), k_d + STEP_FRACTION * (target_d - k_d)
 
 
