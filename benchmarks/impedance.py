@@ -475,8 +475,9 @@ def discounted_returns(seen, results, gamma: float, steps_left: int = 500, bonus
     return np.concatenate(out) if out else np.zeros(0)
 
 
-def critic_view(learner, seen, references, action_mode: str = "rate") -> dict[str, float]:
-    """Member 0's critic along recorded (observation, action) pairs: min_i Q_i of the policy's actions, beside each of
+def critic_view(learner, seen, references, action_mode: str = "rate", reward_scale: float = 1.0) -> dict[str, float]:
+    """Member 0's critic along recorded (observation, action) pairs, in the task's reward units (Q divided by the
+    run's ``reward_scale``): min_i Q_i of the policy's actions, beside each of
     ``references`` ({name: the discounted return that followed each step, NaN where unknown}, :func:`discounted_returns`)
     over the steps where they are known; how much higher it rates the same actions with the k_d (or k_p) part replaced
     by the step towards the best constant's gain, and the share of axis-steps where ∂Q/∂a of that gain points towards
@@ -493,7 +494,7 @@ def critic_view(learner, seen, references, action_mode: str = "rate") -> dict[st
     towards = np.array([action_towards(o, best.k_p, best.k_d, action_mode) for o in obs], dtype=np.float32)
     s = torch.as_tensor(obs)[None]
     a = torch.as_tensor(own)[None].requires_grad_()
-    q = learner.critic(s, a).min(dim=1).values
+    q = learner.critic(s, a).min(dim=1).values / reward_scale
     (grad_tensor,) = torch.autograd.grad(q.sum(), a)
     grad = grad_tensor[0].numpy()
     known = ~np.isnan(next(iter(references.values())))
@@ -505,7 +506,7 @@ def critic_view(learner, seen, references, action_mode: str = "rate") -> dict[st
         swapped = own.copy()
         swapped[:, part] = towards[:, part]
         with torch.no_grad():
-            gain_q = (learner.critic(s, torch.as_tensor(swapped)[None]).min(dim=1).values - q)[0].numpy()
+            gain_q = (learner.critic(s, torch.as_tensor(swapped)[None]).min(dim=1).values / reward_scale - q)[0].numpy()
         gain = obs[:, OBS_LAYOUT[name]] * scale
         view[f"{name}: Q gain of the step towards {target:g}"] = float(gain_q.mean())
         view[f"{name}: % of steps it rates higher"] = float(100 * (gain_q > 0).mean())
@@ -547,14 +548,15 @@ def critic_diagnosis(runs, episodes: int) -> str:
         recorded = Recorded(policy_act(policy))
         with torch.no_grad():
             tested = evaluate_act(recorded, policy.task, int(run.seed), episodes, "vanilla")
-        gamma, alpha = policy.config.gamma, float(learner.alpha()[0])
+        gamma, scale = policy.config.gamma, policy.config.reward_scale
+        alpha = float(learner.alpha()[0]) / scale  # α weighs ln π against the scaled rewards
         references = {
             "discounted return that followed": discounted_returns(recorded.seen, tested, gamma),
             "the same with the entropy bonus −α E[ln π]": discounted_returns(
                 recorded.seen, tested, gamma, bonuses=[-alpha * r.sampled_log_pi for r in tested])}
         views.setdefault(run.method, []).append({"episode": saved.episodes,
                                                  **critic_view(learner, recorded.seen, references,
-                                                               task_action_mode(policy.task))})
+                                                               task_action_mode(policy.task), scale)})
     if not views:
         return ""
     columns = list(next(iter(views.values()))[0])

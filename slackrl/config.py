@@ -51,6 +51,12 @@ class TrainConfig:
     """Env steps of uniformly random actions before the first gradient step."""
     gradient_steps: int = 1
     """Gradient steps per env step once learning has started."""
+    reward_scale: float = 1.0
+    """Factor on every reward the critics learn from (the replay buffer stores c · r; returns are reported as the
+    task gives them). SAC's most sensitive hyperparameter with a fixed temperature (Haarnoja et al., "Soft
+    Actor-Critic", ICML 2018, Sec. 5.2 and Fig. 3); with a tuned temperature α follows it, but the critics' values
+    and their errors are then on another scale (a task whose rewards are a few hundredths per step leaves them
+    small against an Adam step's own noise)."""
     critics: int = 2
     """Critics per member, each with its target copy: SAC's twins (clipped double Q) by default. The TD target and
     the actor take the minimum over all of them, so more critics are more pessimistic (SAC-N's ensemble: An et al.,
@@ -148,6 +154,7 @@ class TrainConfig:
             (len(self.hidden) > 0 and all(h > 0 for h in self.hidden), "hidden", "a non-empty list of positive integers"),
             (self.learning_starts >= 0, "learning_starts", "an integer ≥ 0"),
             (self.gradient_steps > 0, "gradient_steps", "a positive integer"),
+            (self.reward_scale > 0, "reward_scale", "a positive number"),
             (0 < self.critics <= 64, "critics", "an integer in [1, 64]"),
             (0 < self.n_step <= 1000, "n_step", "an integer in [1, 1000]"),
             (self.n_step == 1 or not self.l2c2, "n_step", "1 with l2c2 on (its s̄ lies between s and the next state)"),

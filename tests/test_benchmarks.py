@@ -365,6 +365,9 @@ def test_the_critic_view_rates_the_step_towards_the_best_damping_by_a_hand_made_
     assert view["k_d: % of axis-steps ∂Q/∂a points towards 2"] == 100.0  # dQ/da = -(5.1 - 2) < 0, and 2 < 5
     assert view["k_p: Q gain of the step towards 85"] == 0.0 and view["k_p: % of steps it rates higher"] == 0.0
     assert view["k_p: % of axis-steps ∂Q/∂a points towards 85"] == 0.0  # a zero gradient points nowhere
+    scaled = critic_view(SimpleNamespace(critic=lambda s, a: 10 * critic(s, a)), [(obs, own)],
+                         {"discounted return that followed": np.array([-20.0])}, reward_scale=10.0)
+    assert scaled == pytest.approx(view)  # a critic of rewards scaled by 10, read back in the task's units
     # axis-steps within one step of the target count for neither side
     # k_d 1 pushed up: towards 2; 3 pushed up: away; 2.2, within one step of 2, counts for neither side
     assert share_towards(np.array([[1.0, 1.0, 1.0]]), np.array([[1.0, 3.0, 2.2]]), 2.0, 0.5) == 50.0

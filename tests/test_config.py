@@ -127,6 +127,8 @@ def test_shipped_experiments_load_and_match_the_bundled_copy():
          "target_update = 'catsoft': expected one of 'polyak', 'tsoft', 'at-soft', 'cat-soft' (did you mean 'cat-soft'?)"),
         (VALID.replace("learning_starts = 100", "learning_starts = 100\nl2c2_lambda_min = -0.5"),
          "l2c2_lambda_min = -0.5 is out of range: expected a positive number"),
+        (VALID.replace("learning_starts = 100", "learning_starts = 100\nreward_scale = 0"),
+         "reward_scale = 0.0 is out of range: expected a positive number"),
         (VALID.replace("learning_starts = 100", "learning_starts = 100\nl2c2_critic_scale = -1"),
          "l2c2_critic_scale = -1.0 is out of range: expected a number ≥ 0"),
         (VALID.replace("learning_starts = 100", "learning_starts = 100\nl2c2_lambda_max = 0.05"),

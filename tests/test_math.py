@@ -196,6 +196,26 @@ def test_trainer_stores_truncation_as_not_terminal_and_termination_as_terminal(t
     assert term.sum() == 3 and set(np.flatnonzero(term)) == set(ends)
 
 
+def test_the_critics_learn_from_scaled_rewards_and_the_return_is_reported_unscaled(tiny_config, tmp_path):
+    import dataclasses
+
+    from slackrl.experiments import Budget
+    from slackrl.records import EpisodeEnded, ListSink
+    from slackrl.train.trainer import GroupSpec, GroupTrainer, MemberSpec
+
+    config = dataclasses.replace(tiny_config, learning_starts=10_000, reward_scale=10.0)  # random actions only
+    sink = ListSink()
+    trainer = GroupTrainer(GroupSpec("Pendulum-v1", config, Budget("steps", 200), (MemberSpec(1, "sac", 0),), str(tmp_path)), sink)
+    trainer.run()
+    stored = trainer.buffer.transitions(0)
+    obs, act = stored.obs.numpy().astype(np.float64), stored.act.numpy().astype(np.float64).reshape(-1)
+    # Pendulum's cost of each step, from the state it started in and the torque (2 N m per unit of action)
+    cost = np.arctan2(obs[:, 1], obs[:, 0]) ** 2 + 0.1 * obs[:, 2] ** 2 + 0.001 * (2.0 * act) ** 2
+    np.testing.assert_allclose(stored.rew.numpy(), -10.0 * cost, rtol=1e-4, atol=1e-5)
+    (episode,) = sink.of_type(EpisodeEnded)
+    assert episode.episode_return == pytest.approx(-cost.sum(), rel=1e-4)
+
+
 def test_a_run_with_n_step_targets_trains_on_n_step_transitions(tiny_config, tmp_path):
     import dataclasses
 

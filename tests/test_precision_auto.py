@@ -116,8 +116,10 @@ def test_the_resolved_precision_is_stored_and_shown(tmp_path):
     assert f"auto → {run.precision}" in table.output
 
 
-CRITICS_RELEASE = ("critics",)
-"""The field of the newest release: the number of critics (every run before had SAC's twins)."""
+REWARD_SCALE_RELEASE = ("reward_scale",)
+"""The field of the newest release: the reward scale (every run before learnt from the task's rewards)."""
+CRITICS_RELEASE = (*REWARD_SCALE_RELEASE, "critics")
+"""The fields of the releases since the one that counted the critics (every run before had SAC's twins)."""
 N_STEP_RELEASE = (*CRITICS_RELEASE, "n_step_entropy", "n_step")
 """The fields of the releases since the one that gave the critics n-step targets: that one, the one that gave n-step
 targets their entropy bonuses in between, and the newest."""
@@ -133,7 +135,8 @@ def test_runs_of_the_release_before_n_step_targets_are_adopted_unless_they_set_n
     for n_step, adopted in ((1, True), (3, False)):
         spec = dataclasses.replace(base, config=build_config("sb3", {"n_step": n_step}))
         old = spec.resolved()
-        del old["train"]["critics"], old["train"]["n_step"], old["train"]["n_step_entropy"]
+        for name in (*CRITICS_RELEASE, "n_step", "n_step_entropy"):
+            del old["train"][name]
         assert (config_hash(old) in spec.earlier_config_hashes) is adopted, n_step
 
 
@@ -146,7 +149,8 @@ def test_n_step_runs_of_the_release_without_the_bonuses_in_between_are_adopted_o
     for n_step, entropy, adopted in ((3, False, True), (3, True, False), (1, True, True), (1, False, True)):
         spec = dataclasses.replace(base, config=build_config("sb3", {"n_step": n_step, "n_step_entropy": entropy}))
         old = spec.resolved()
-        del old["train"]["critics"], old["train"]["n_step_entropy"]
+        for name in (*CRITICS_RELEASE, "n_step_entropy"):
+            del old["train"][name]
         assert (config_hash(old) in spec.earlier_config_hashes) is adopted, (n_step, entropy)
 
 
@@ -158,8 +162,22 @@ def test_runs_of_the_release_before_the_critics_field_are_adopted_only_at_two_cr
     for critics, adopted in ((2, True), (1, False), (4, False)):
         spec = dataclasses.replace(base, config=build_config("sb3", {"critics": critics}))
         old = spec.resolved()
-        del old["train"]["critics"]
+        for name in CRITICS_RELEASE:
+            del old["train"][name]
         assert (config_hash(old) in spec.earlier_config_hashes) is adopted, critics
+
+
+def test_runs_of_the_release_before_the_reward_scale_are_adopted_only_at_scale_one():
+    """Every run of that release learnt from the task's own rewards: its runs are this release's at reward_scale = 1,
+    and only there."""
+    from slackrl.experiments import config_hash
+
+    base = Experiment("e", ("Pendulum-v1",), ("sac",), (0,), Budget("steps", 10)).runs()[0]
+    for scale, adopted in ((1.0, True), (10.0, False), (0.1, False)):
+        spec = dataclasses.replace(base, config=build_config("sb3", {"reward_scale": scale}))
+        old = spec.resolved()
+        del old["train"]["reward_scale"]
+        assert (config_hash(old) in spec.earlier_config_hashes) is adopted, scale
 
 
 def test_runs_of_the_release_before_float64_nu_are_adopted_only_where_they_train_alike():

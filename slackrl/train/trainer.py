@@ -263,8 +263,8 @@ class GroupTrainer:
             return
         idx = np.asarray(stepped)
         next_arr = np.stack(next_obs)
-        self.buffer.add(idx, self.obs[idx], actions[idx], np.asarray(rewards), next_arr, np.asarray(terms),
-                        np.asarray(ended))
+        self.buffer.add(idx, self.obs[idx], actions[idx], self.cfg.reward_scale * np.asarray(rewards), next_arr,
+                        np.asarray(terms), np.asarray(ended))
         self.obs[idx] = next_arr
         ready = np.zeros(self.M, dtype=bool)
         ready[idx] = np.array([self.counters[j].env_steps > learning_starts for j in idx])
