@@ -578,7 +578,8 @@ def cpu_name() -> str:
 
 
 def section(experiment: str, command: str, budget: str, ours: str, verdict: str, ok: bool, curve: str,
-            gains: str, weight: str, critic: str = "", deviation: str = "", field: str = "") -> str:
+            gains: str, weight: str, critic: str = "", deviation: str = "", field: str = "",
+            task: str = "VariableImpedance-v0") -> str:
     stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     try:
         rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True,
@@ -593,7 +594,7 @@ def section(experiment: str, command: str, budget: str, ours: str, verdict: str,
         f"- Learning check (both methods reach the best scripted constant impedance's return in the Vanilla test):"
         f" **{'pass' if ok else 'FAIL'}**. {verdict}.",
         "",
-        "Ours (VariableImpedance-v0; mean (SD) over seeds × test episodes; best per test in bold):",
+        f"Ours ({task}; mean (SD) over seeds × test episodes; best per test in bold):",
         "",
         ours.rstrip(),
         "",
@@ -667,6 +668,7 @@ def main(argv: list[str] | None = None) -> int:
 
     sys.path.insert(0, str(REPO))
     from slackrl import results
+    from slackrl.config import resolve_task_name
     from slackrl.experiments import get_experiment
     from slackrl.report import condition_table
 
@@ -703,8 +705,9 @@ def main(argv: list[str] | None = None) -> int:
           f"{'PASS' if ok else 'FAIL'}: {verdict}")
     if not args.no_markdown:
         command = " ".join(["python benchmarks/impedance.py", *(argv if argv is not None else sys.argv[1:])])
+        tasks = ", ".join(resolve_task_name(task) for task in experiment.tasks)
         entry = section(args.experiment, command, budget, ours, verdict, ok, curve, gains, weight, critic, deviation,
-                        field)
+                        field, tasks)
         with open(REPO / "docs" / "impedance.md", "a", encoding="utf-8") as handle:
             handle.write("\n" + entry)
         print("appended to docs/impedance.md")
