@@ -648,6 +648,8 @@ def command_line() -> argparse.ArgumentParser:
     parser.add_argument("--episodes", type=int, help="train this many episodes per run instead of the budget")
     parser.add_argument("--test-episodes", type=int, help="test episodes per condition instead of the experiment's")
     parser.add_argument("--group-size", type=int, help="members per batched group (slackrl train's --group-size)")
+    parser.add_argument("--preset", choices=("sb3", "paper"),
+                        help="train from this preset instead of the experiment's (slackrl train's --preset)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="train with this config field overridden (slackrl train's --set; repeatable)")
     parser.add_argument("--no-markdown", action="store_true", help="print only; append nothing to docs/impedance.md")
@@ -655,9 +657,11 @@ def command_line() -> argparse.ArgumentParser:
 
 
 def train_arguments(args: argparse.Namespace) -> list[str]:
-    """`slackrl train`'s options beyond the experiment and the database: the budget, the group size, each --set."""
+    """`slackrl train`'s options beyond the experiment and the database: the budget, the group size, the preset, each
+    --set."""
     extra = ["--episodes", str(args.episodes)] if args.episodes else []
     extra += ["--group-size", str(args.group_size)] if args.group_size else []
+    extra += ["--preset", args.preset] if args.preset else []
     for override in args.set:
         extra += ["--set", override]
     return extra
@@ -698,7 +702,7 @@ def main(argv: list[str] | None = None) -> int:
     weight = weight_diagnosis(experiment_runs, test_episodes)
     amount = args.episodes or experiment.budget.amount
     unit = "episodes" if args.episodes else experiment.budget.unit
-    budget = f"{len(experiment.seeds)} seeds × {amount} {unit} per run, the {experiment.preset} preset"
+    budget = f"{len(experiment.seeds)} seeds × {amount} {unit} per run, the {args.preset or experiment.preset} preset"
     budget += f" with {', '.join(args.set)}" if args.set else ""
     print(f"\nOurs:\n{ours}\nThe paper's:\n{PAPER_TABLE_1}\nCurves:\n{curve}\nGains, diagnosed:\n{gains}\n"
           f"Deviations, diagnosed:\n{deviation}\nThe damping field:\n{field}\n{critics_block}Weight, diagnosed:\n{weight}\n"
@@ -713,8 +717,9 @@ def main(argv: list[str] | None = None) -> int:
         print("appended to docs/impedance.md")
         from slackrl.report.reproduction import write_kept_block
 
-        study = ("## The robot study: Table I in simulation\n\nThe newest `make bench-impedance` entry of "
-                 "[docs/impedance.md](docs/impedance.md) (which has the task's design notes and every earlier entry):\n\n")
+        study = ("## The robot study: Table I in simulation\n\nThe entry of [docs/impedance.md](docs/impedance.md) that "
+                 "`benchmarks/impedance.py` (`make bench-impedance`) last wrote into this page; docs/impedance.md has "
+                 "every entry, newest last, and the task's design notes:\n\n")
         write_kept_block(REPO / "REPRODUCTION.md", study + entry.replace("## ", "### ", 1))
         print("and written into REPRODUCTION.md's robot-study section")
     return 0 if ok else 1

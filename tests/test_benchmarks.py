@@ -188,6 +188,9 @@ def test_the_impedance_check_trains_with_each_config_override_it_is_given():
     args = command_line().parse_args(["--episodes", "5", "--set", "squash=squareplus", "--set", "l2c2=true"])
     assert train_arguments(args) == ["--episodes", "5", "--set", "squash=squareplus", "--set", "l2c2=true"]
     assert train_arguments(command_line().parse_args(["--group-size", "3"])) == ["--group-size", "3"]
+    assert train_arguments(command_line().parse_args(["--preset", "paper"])) == ["--preset", "paper"]
+    with pytest.raises(SystemExit):
+        command_line().parse_args(["--preset", "zoo"])
 
 
 def test_the_impedance_check_needs_both_methods_at_the_best_constant_and_says_how_far_each_got():
