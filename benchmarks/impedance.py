@@ -642,13 +642,16 @@ def section(experiment: str, command: str, budget: str, ours: str, verdict: str,
 
 def command_line() -> argparse.ArgumentParser:
     """This script's options."""
+    sys.path.insert(0, str(REPO))
+    from slackrl.config import PRESETS
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--experiment", default="impedance-small")
     parser.add_argument("--db", default="results/impedance.db")
     parser.add_argument("--episodes", type=int, help="train this many episodes per run instead of the budget")
     parser.add_argument("--test-episodes", type=int, help="test episodes per condition instead of the experiment's")
     parser.add_argument("--group-size", type=int, help="members per batched group (slackrl train's --group-size)")
-    parser.add_argument("--preset", choices=("sb3", "paper"),
+    parser.add_argument("--preset", choices=sorted(PRESETS),
                         help="train from this preset instead of the experiment's (slackrl train's --preset)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="train with this config field overridden (slackrl train's --set; repeatable)")
@@ -668,9 +671,7 @@ def train_arguments(args: argparse.Namespace) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = command_line().parse_args(argv)
-
-    sys.path.insert(0, str(REPO))
+    args = command_line().parse_args(argv)  # puts this checkout's slackrl first on sys.path
     from slackrl import results
     from slackrl.config import resolve_task_name
     from slackrl.experiments import get_experiment
