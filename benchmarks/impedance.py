@@ -81,14 +81,29 @@ def gap_closed_per_seed(tests, best) -> str:
     return "per seed, each against Fixed and the best constant on its own trajectories: " + "; ".join(parts)
 
 
-def task_action_mode(task: str) -> str:
-    """The action interface (``rate`` or ``target``) of a variable-impedance task, by gymnasium id or alias."""
+def task_kwargs(task: str) -> dict:
+    """The constructor arguments a variable-impedance task is registered with, by gymnasium id or alias."""
     import gymnasium as gym
 
     import slackrl.tasks  # noqa: F401  (registers them)
     from slackrl.config import resolve_task_name
 
-    return str(gym.spec(resolve_task_name(task)).kwargs.get("action_mode", "rate"))
+    return dict(gym.spec(resolve_task_name(task)).kwargs)
+
+
+def task_action_mode(task: str) -> str:
+    """The action interface (``rate`` or ``target``) of a variable-impedance task, by gymnasium id or alias."""
+    return str(task_kwargs(task).get("action_mode", "rate"))
+
+
+def holds_a_gain(task: str) -> bool:
+    """Whether a variable-impedance task holds k_p or k_d (its action, 3-D, moves only the other)."""
+    kwargs = task_kwargs(task)
+    return kwargs.get("hold_k_p") is not None or kwargs.get("hold_k_d") is not None
+
+
+HELD_GAIN_NOTE = ("The diagnoses of the gains, the deviations, the damping field, the critics and the Weight test"
+                  " replace or move both gains of a 6-D action; this task holds one of them, so they were not run.")
 
 
 def method_label(method: str) -> str:
@@ -579,7 +594,7 @@ def cpu_name() -> str:
 
 def section(experiment: str, command: str, budget: str, ours: str, verdict: str, ok: bool, curve: str,
             gains: str, weight: str, critic: str = "", deviation: str = "", field: str = "",
-            task: str = "VariableImpedance-v0") -> str:
+            task: str = "VariableImpedance-v0", note: str = "") -> str:
     stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     try:
         rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True,
@@ -606,12 +621,11 @@ def section(experiment: str, command: str, budget: str, ours: str, verdict: str,
         "",
         curve.rstrip(),
         "",
-        "Where the Vanilla return is lost (the same trajectories; mean (SD) over seeds × test episodes): the trained"
-        " policies with one of their two gains replaced by the best constant's, moved there as fast as the action"
-        " allows:",
-        "",
-        gains.rstrip(),
-        "",
+        *([note, ""] if note else []),
+        *(["Where the Vanilla return is lost (the same trajectories; mean (SD) over seeds × test episodes): the trained"
+           " policies with one of their two gains replaced by the best constant's, moved there as fast as the action"
+           " allows:",
+           "", gains.rstrip(), ""] if gains else []),
         *(["What a short deviation towards the best constant's damping is worth (the same trajectories; mean (SD) over"
            f" seeds × test episodes × the starts at steps {', '.join(map(str, DEVIATION_STARTS))}): the change of the"
            " episode's return when the policy's k_d actions are replaced by the step towards the best constant's k_d"
@@ -631,12 +645,10 @@ def section(experiment: str, command: str, budget: str, ours: str, verdict: str,
            " the best constant's; and where ∂Q/∂a of that gain points, over the axis-steps more than one step from"
            " it:",
            "", critic.rstrip(), ""] if critic else []),
-        "The Weight test, diagnosed (the same trajectories; mean (SD) over seeds × test episodes): the trained policies"
-        " again, observing the efforts less the payload's gravity torque J(q)ᵀ(−m g), and with one gain held at the"
-        " best constant's:",
-        "",
-        weight.rstrip(),
-        "",
+        *(["The Weight test, diagnosed (the same trajectories; mean (SD) over seeds × test episodes): the trained"
+           " policies again, observing the efforts less the payload's gravity torque J(q)ᵀ(−m g), and with one gain"
+           " held at the best constant's:",
+           "", weight.rstrip(), ""] if weight else []),
     ]) + "\n"
 
 
@@ -695,24 +707,29 @@ def main(argv: list[str] | None = None) -> int:
     experiment_runs = results.runs(args.db, args.experiment, config_hash=trained)
     experiment = get_experiment(REPO / "experiments.toml", args.experiment)
     test_episodes = args.test_episodes or experiment.test_episodes  # the Vanilla tests' trajectories
-    gains = gains_diagnosis(experiment_runs, test_episodes)
-    deviation = deviation_diagnosis(experiment_runs, test_episodes)
-    critic = critic_diagnosis(experiment_runs, test_episodes)
-    field = damping_field_diagnosis(experiment_runs, test_episodes)
+    note = HELD_GAIN_NOTE if any(holds_a_gain(task) for task in experiment.tasks) else ""
+    gains = deviation = critic = field = weight = ""
+    if not note:
+        gains = gains_diagnosis(experiment_runs, test_episodes)
+        deviation = deviation_diagnosis(experiment_runs, test_episodes)
+        critic = critic_diagnosis(experiment_runs, test_episodes)
+        field = damping_field_diagnosis(experiment_runs, test_episodes)
+        weight = weight_diagnosis(experiment_runs, test_episodes)
     critics_block = f"Critics, diagnosed:\n{critic}\n" if critic else ""
-    weight = weight_diagnosis(experiment_runs, test_episodes)
     amount = args.episodes or experiment.budget.amount
     unit = "episodes" if args.episodes else experiment.budget.unit
     budget = f"{len(experiment.seeds)} seeds × {amount} {unit} per run, the {args.preset or experiment.preset} preset"
     budget += f" with {', '.join(args.set)}" if args.set else ""
-    print(f"\nOurs:\n{ours}\nThe paper's:\n{PAPER_TABLE_1}\nCurves:\n{curve}\nGains, diagnosed:\n{gains}\n"
-          f"Deviations, diagnosed:\n{deviation}\nThe damping field:\n{field}\n{critics_block}Weight, diagnosed:\n{weight}\n"
+    diagnoses = (note + "\n" if note else
+                 f"Gains, diagnosed:\n{gains}\nDeviations, diagnosed:\n{deviation}\nThe damping field:\n{field}\n"
+                 f"{critics_block}Weight, diagnosed:\n{weight}\n")
+    print(f"\nOurs:\n{ours}\nThe paper's:\n{PAPER_TABLE_1}\nCurves:\n{curve}\n{diagnoses}"
           f"{'PASS' if ok else 'FAIL'}: {verdict}")
     if not args.no_markdown:
         command = " ".join(["python benchmarks/impedance.py", *(argv if argv is not None else sys.argv[1:])])
         tasks = ", ".join(resolve_task_name(task) for task in experiment.tasks)
         entry = section(args.experiment, command, budget, ours, verdict, ok, curve, gains, weight, critic, deviation,
-                        field, tasks)
+                        field, tasks, note)
         with open(REPO / "docs" / "impedance.md", "a", encoding="utf-8") as handle:
             handle.write("\n" + entry)
         print("appended to docs/impedance.md")

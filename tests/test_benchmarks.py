@@ -310,6 +310,20 @@ def test_under_target_gains_the_damping_field_gives_the_change_the_target_asks_f
     np.testing.assert_allclose(held(np.zeros(32, dtype=np.float32)), [0.7] * 3 + [-0.6] * 3)
 
 
+def test_the_impedance_check_leaves_out_the_two_gain_diagnoses_for_a_task_that_holds_one():
+    from impedance import HELD_GAIN_NOTE, holds_a_gain, section
+
+    assert holds_a_gain("VariableImpedanceDampingOnly-v0") and holds_a_gain("VariableImpedanceStiffnessOnly-v0")
+    assert not holds_a_gain("ImpedanceM") and not holds_a_gain("VariableImpedanceTarget-v0")
+    entry = section("impedance-small-damping-only", "python benchmarks/impedance.py", "3 seeds", "| table |",
+                    "verdict", False, "| curve |", "", "", task="VariableImpedanceDampingOnly-v0", note=HELD_GAIN_NOTE)
+    assert HELD_GAIN_NOTE in entry and "| table |" in entry and "| curve |" in entry
+    assert "Where the Vanilla return is lost" not in entry and "The Weight test, diagnosed" not in entry
+    full = section("impedance-small", "python benchmarks/impedance.py", "3 seeds", "| table |", "verdict", False,
+                   "| curve |", "| gains |", "| weight |")
+    assert "Where the Vanilla return is lost" in full and "| weight |" in full and HELD_GAIN_NOTE not in full
+
+
 def test_the_worker_memory_breakdown_reads_each_stage_of_a_fresh_worker():
     from worker_memory import table
 

@@ -118,6 +118,50 @@ def test_the_target_task_is_registered_with_its_interface_and_the_zero_action_is
         VariableImpedanceEnv(action_mode="absolute")
 
 
+def test_a_variant_with_one_gain_held_moves_only_the_other_from_the_held_value():
+    from slackrl.tasks.schedules import BEST_CONSTANT
+    from slackrl.train.envs import make_env, task_revision
+
+    damping = make_env("VariableImpedanceDampingOnly-v0", payload_mass=0.5)  # a condition's kwargs keep the hold
+    stiffness = make_env("VariableImpedanceStiffnessOnly-v0")
+    assert damping.action_space.shape == stiffness.action_space.shape == (3,)
+    assert damping.unwrapped.payload_mass == 0.5
+    assert task_revision("VariableImpedanceDampingOnly-v0") == task_revision("VariableImpedance-v0")
+    obs, _ = damping.reset(seed=0)  # k_p at the best constant's 85 from the first step, k_d at the initial 5
+    np.testing.assert_allclose(obs[OBS_LAYOUT["k_p"]], [BEST_CONSTANT.k_p / 100] * 3, atol=1e-7)
+    obs, *_ = damping.step(np.array([1.0, -1.0, 3.0]))  # ±5 % of 10 N s/m, the last one clipped to +1
+    np.testing.assert_allclose(obs[OBS_LAYOUT["k_d"]], [0.55, 0.45, 0.55], atol=1e-6)
+    np.testing.assert_allclose(obs[OBS_LAYOUT["k_p"]], [0.85] * 3, atol=1e-7)
+    obs, _ = stiffness.reset(seed=0)
+    for _ in range(3):
+        obs, *_ = stiffness.step(np.array([1.0, -1.0, 0.0]))  # 3 × ±5 N/m from 50
+    np.testing.assert_allclose(obs[OBS_LAYOUT["k_p"]], [0.65, 0.35, 0.50], atol=1e-6)
+    np.testing.assert_allclose(obs[OBS_LAYOUT["k_d"]], [BEST_CONSTANT.k_d / 10] * 3, atol=1e-7)
+    damping.close(), stiffness.close()
+
+
+def test_holding_a_gain_is_the_full_task_with_that_gain_set_and_its_actions_zero():
+    """A second route to the same physics: the 6-D task with k_p set to 85 at reset (the impedance exerts no force
+    before the first step, so the reset state does not depend on it) and zeros for the k_p actions."""
+    rng = np.random.default_rng(3)
+    actions = rng.uniform(-1.5, 1.5, size=(40, 3))
+    held, full = VariableImpedanceEnv(hold_k_p=85.0), VariableImpedanceEnv()
+    held_obs, _ = held.reset(seed=11)
+    full_obs, _ = full.reset(seed=11)
+    full.k_p = np.full(3, 85.0)
+    full_obs[OBS_LAYOUT["k_p"]] = 0.85
+    np.testing.assert_array_equal(held_obs, full_obs)
+    for a in actions:
+        held_obs, held_r, *_ = held.step(a)
+        full_obs, full_r, *_ = full.step(np.concatenate([np.zeros(3), a]))
+        np.testing.assert_array_equal(held_obs, full_obs)
+        assert held_r == full_r
+    with pytest.raises(ValueError, match="hold_k_p and hold_k_d: hold one gain at most"):
+        VariableImpedanceEnv(hold_k_p=85.0, hold_k_d=2.0)
+    with pytest.raises(ValueError, match=r"hold_k_p = 120: expected a value in \[0, 100\]"):
+        VariableImpedanceEnv(hold_k_p=120.0)
+
+
 def test_the_env_applies_the_action_limits(env):
     env.reset(seed=0)
     obs, *_ = env.step(np.array([1.0, -1.0, 4.0, 1.0, -1.0, 0.0]))

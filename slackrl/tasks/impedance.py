@@ -54,7 +54,12 @@ What this simulation chooses where the paper is silent:
   With targets, a constant action holds a constant impedance, wherever it lies, as in policies that output the
   gains themselves (Martín-Martín et al., "Variable Impedance Control in End-Effector Space", IROS 2019).
   Measured on one seed at 60 episodes it does not reach the best constant either (docs/impedance.md).
-- Initial impedance k_p = 50, k_d = 5 per axis (the centres of the ranges); the Fixed test keeps them.
+- ``VariableImpedanceDampingOnly-v0`` and ``VariableImpedanceStiffnessOnly-v0`` (``hold_k_p = 85``, ``hold_k_d =
+  2``; not the paper's): one gain is held on every axis at the best scripted constant's value (:mod:`slackrl.tasks.
+  schedules`), from the first step on, and the 3-D action moves the other through the same interface. They split
+  the learning check in two: which of the two gains a learner fails to schedule at a budget.
+- Initial impedance k_p = 50, k_d = 5 per axis (the centres of the ranges); the Fixed test keeps them (and a held
+  gain).
 - Episodes: 1000 control steps (20 s, one period of the slowest sine). With Table I's effort and exceedance this
   length gives returns of Table I's order (Fixed: 1000 · (e^−3.47 − 0.0509) ≈ −20 against its −0.93; Proposal:
   1000 · (e^−3.46 − 0.0124) ≈ 19 against 41).
@@ -162,6 +167,21 @@ ACTION_MODES = {"rate": apply_action, "target": apply_target}
 action names the gains that the impedance then follows."""
 
 
+HELD_RANGES = {"k_p": KP_MAX, "k_d": KD_MAX}
+
+
+def held_gains(hold_k_p: float | None, hold_k_d: float | None) -> dict[str, float]:
+    """The gain a task variant holds (name → value on every axis), or none; one at most, within its range."""
+    held = {name: float(value) for name, value in (("k_p", hold_k_p), ("k_d", hold_k_d)) if value is not None}
+    if len(held) > 1:
+        raise ValueError("hold_k_p and hold_k_d: hold one gain at most (both held is a constant impedance, no action"
+                         " left to learn)")
+    for name, value in held.items():
+        if not 0.0 <= value <= HELD_RANGES[name]:
+            raise ValueError(f"hold_{name} = {value:g}: expected a value in [0, {HELD_RANGES[name]:g}]")
+    return held
+
+
 def chatter_torque(jac: np.ndarray, k_p: np.ndarray, k_d: np.ndarray, angle_noise: np.ndarray,
                    velocity_noise: np.ndarray) -> np.ndarray:
     """The joint torques that the sensor noise adds through the task-space impedance: −Jᵀ (k_p ⊙ J n_q + k_d ⊙ J n_q̇)
@@ -184,7 +204,8 @@ def build_model(payload_mass: float = 0.0) -> mujoco.MjModel:
 
 
 class VariableImpedanceEnv(gym.Env):
-    """The variable-impedance arm (see the module docstring for every modelling choice)."""
+    """The variable-impedance arm (see the module docstring for every modelling choice). ``hold_k_p`` or ``hold_k_d``
+    holds that gain on every axis from the first step on; the action (3-D) then moves only the other."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": int(round(1 / CONTROL_PERIOD))}
     simulator = "MuJoCo"
@@ -206,9 +227,10 @@ class VariableImpedanceEnv(gym.Env):
 
     def __init__(self, payload_mass: float = 0.0, interaction: bool = False, episode_steps: int = EPISODE_STEPS,
                  render_mode: str | None = None, width: int = 480, height: int = 368,
-                 action_mode: str = "rate") -> None:
+                 action_mode: str = "rate", hold_k_p: float | None = None, hold_k_d: float | None = None) -> None:
         if action_mode not in ACTION_MODES:
             raise ValueError(f"action_mode = {action_mode!r}: expected one of {sorted(ACTION_MODES)}")
+        self.held = held_gains(hold_k_p, hold_k_d)
         if payload_mass < 0:
             raise ValueError(f"payload_mass = {payload_mass}: expected a mass ≥ 0 kg")
         if episode_steps <= 0:
@@ -228,7 +250,7 @@ class VariableImpedanceEnv(gym.Env):
         self.centre = joint_centre(self.model)
         self.p_ini = self.kinematics.position(self.centre)
         self._target_site = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "target")
-        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(6,), dtype=np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(3 if self.held else 6,), dtype=np.float32)
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(32,), dtype=np.float32)
         self._resets = 0
         self._renderer = None
@@ -241,7 +263,7 @@ class VariableImpedanceEnv(gym.Env):
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[:] = self.centre
         self.steps, self.t = 0, 0.0
-        self.k_p, self.k_d = np.full(3, KP_INIT), np.full(3, KD_INIT)
+        self.k_p, self.k_d = np.full(3, self.held.get("k_p", KP_INIT)), np.full(3, self.held.get("k_d", KD_INIT))
         self.temperature = AMBIENT + rng.uniform(0.0, 10.0, size=len(JOINTS))
         if self.interaction:
             self.human = ScriptedHuman(self._resets % len(INTERACTION_PATTERNS), self.p_ini)
@@ -262,7 +284,9 @@ class VariableImpedanceEnv(gym.Env):
         return self._observation(), {}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        self.k_p, self.k_d = self._apply(self.k_p, self.k_d, action)
+        k_p, k_d = self._apply(self.k_p, self.k_d, self._full_action(action))
+        self.k_p = np.full(3, self.held["k_p"]) if "k_p" in self.held else k_p  # a held gain stays where it is
+        self.k_d = np.full(3, self.held["k_d"]) if "k_d" in self.held else k_d
         self.t = (self.steps + 1) * CONTROL_PERIOD
         self._new_targets()
         self._feedforward = self._feed_forward()
@@ -289,6 +313,15 @@ class VariableImpedanceEnv(gym.Env):
                         "effort": self._sums["effort"] / n},  # the episode's so far: its own at the last step
         }
         return self._observation(), r, False, self.steps >= self.episode_steps, info
+
+    def _full_action(self, action: np.ndarray) -> np.ndarray:
+        """The 6-D action of the interface: with a gain held, the 3-D action for the other, beside zeros."""
+        if not self.held:
+            return np.asarray(action)
+        full = np.zeros(6)
+        free = slice(3, 6) if "k_p" in self.held else slice(0, 3)
+        full[free] = np.reshape(action, 3)
+        return full
 
     # ------------------------------------------------------------------ controller
     def _new_targets(self) -> None:
