@@ -6,7 +6,8 @@ Trains, tests and reports an impedance experiment of experiments.toml through th
 of the best scripted constant impedance (:data:`slackrl.tasks.schedules.BEST_CONSTANT`, run on the same Vanilla
 trajectories) in the Vanilla test, prints the Table I it got beside the paper's with its diagnoses (where the
 return is lost, what a short deviation of the damping is worth, what the critics say, the Weight test), and appends
-them, with the verdict, to docs/impedance.md and into REPRODUCTION.md's robot-study section (unless --no-markdown).
+them, with the verdict, to docs/impedance.md (unless --no-markdown) and, for the paper's task trained as the experiment
+defines it (no --preset, no --set: :func:`is_the_study`), into REPRODUCTION.md's robot-study section.
 Reruns train nothing that is already finished; the runs keep the checkpoints of their final state
 (`--keep-checkpoints`), so a rerun at more --episodes continues them rather than training again from the start.
 
@@ -100,6 +101,19 @@ def holds_a_gain(task: str) -> bool:
     """Whether a variable-impedance task holds k_p or k_d (its action, 3-D, moves only the other)."""
     kwargs = task_kwargs(task)
     return kwargs.get("hold_k_p") is not None or kwargs.get("hold_k_d") is not None
+
+
+PAPER_TASK = "VariableImpedance-v0"
+"""The task of Table I; the others (held gains, target gains) are diagnostic variants of it."""
+
+
+def is_the_study(tasks, args: argparse.Namespace) -> bool:
+    """Whether an entry speaks for the robot study in REPRODUCTION.md: the experiment trains only the paper's task,
+    with the learner its experiments.toml entry gives (no --preset, no --set; a budget of its own is stated in the
+    entry). A variant's entry goes to docs/impedance.md only."""
+    from slackrl.config import resolve_task_name
+
+    return all(resolve_task_name(task) == PAPER_TASK for task in tasks) and not args.preset and not args.set
 
 
 HELD_GAIN_NOTE = ("The diagnoses of the gains, the deviations, the damping field, the critics and the Weight test"
@@ -652,6 +666,16 @@ def section(experiment: str, command: str, budget: str, ours: str, verdict: str,
     ]) + "\n"
 
 
+def write_study_entry(entry: str) -> None:
+    """Put an entry into REPRODUCTION.md's robot-study section (the block `make reproduce` keeps), replacing the last."""
+    from slackrl.report.reproduction import write_kept_block
+
+    study = ("## The robot study: Table I in simulation\n\nThe entry of [docs/impedance.md](docs/impedance.md) that "
+             "`benchmarks/impedance.py` (`make bench-impedance`) last wrote into this page; docs/impedance.md has "
+             "every entry, newest last, and the task's design notes:\n\n")
+    write_kept_block(REPO / "REPRODUCTION.md", study + entry.replace("## ", "### ", 1))
+
+
 def command_line() -> argparse.ArgumentParser:
     """This script's options."""
     sys.path.insert(0, str(REPO))
@@ -667,7 +691,8 @@ def command_line() -> argparse.ArgumentParser:
                         help="train from this preset instead of the experiment's (slackrl train's --preset)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="train with this config field overridden (slackrl train's --set; repeatable)")
-    parser.add_argument("--no-markdown", action="store_true", help="print only; append nothing to docs/impedance.md")
+    parser.add_argument("--no-markdown", action="store_true",
+                        help="print only; append nothing to docs/impedance.md or REPRODUCTION.md")
     return parser
 
 
@@ -733,13 +758,12 @@ def main(argv: list[str] | None = None) -> int:
         with open(REPO / "docs" / "impedance.md", "a", encoding="utf-8") as handle:
             handle.write("\n" + entry)
         print("appended to docs/impedance.md")
-        from slackrl.report.reproduction import write_kept_block
-
-        study = ("## The robot study: Table I in simulation\n\nThe entry of [docs/impedance.md](docs/impedance.md) that "
-                 "`benchmarks/impedance.py` (`make bench-impedance`) last wrote into this page; docs/impedance.md has "
-                 "every entry, newest last, and the task's design notes:\n\n")
-        write_kept_block(REPO / "REPRODUCTION.md", study + entry.replace("## ", "### ", 1))
-        print("and written into REPRODUCTION.md's robot-study section")
+        if is_the_study(experiment.tasks, args):
+            write_study_entry(entry)
+            print("and written into REPRODUCTION.md's robot-study section")
+        else:
+            print("not written into REPRODUCTION.md: its robot-study section holds the paper's task trained as its"
+                  " experiment defines it")
     return 0 if ok else 1
 
 

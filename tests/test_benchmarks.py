@@ -324,6 +324,17 @@ def test_the_impedance_check_leaves_out_the_two_gain_diagnoses_for_a_task_that_h
     assert "Where the Vanilla return is lost" in full and "| weight |" in full and HELD_GAIN_NOTE not in full
 
 
+def test_only_the_papers_task_under_its_experiments_own_learner_speaks_for_the_robot_study():
+    from impedance import command_line, is_the_study
+
+    plain, budget = command_line().parse_args([]), command_line().parse_args(["--episodes", "120"])
+    assert is_the_study(["ImpedanceM"], plain) and is_the_study(["VariableImpedance-v0"], budget)
+    assert not is_the_study(["ImpedanceM"], command_line().parse_args(["--set", "gamma=0.995"]))
+    assert not is_the_study(["ImpedanceM"], command_line().parse_args(["--preset", "paper"]))
+    for variant in ("VariableImpedanceDampingOnly-v0", "VariableImpedanceStiffnessOnly-v0", "VariableImpedanceTarget-v0"):
+        assert not is_the_study([variant], plain), variant
+
+
 def test_the_worker_memory_breakdown_reads_each_stage_of_a_fresh_worker():
     from worker_memory import table
 
