@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import subprocess
 import sys
+from collections import Counter
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
@@ -558,3 +561,54 @@ def test_a_round_without_a_start_up_does_not_decide_the_median():
     assert math.isnan(throughput_py.finite_median([nan, nan]))
     rounds = [{"over": 1, "env_rate": 10.0, "updates_rate": 10.0, "first_episode_s": s} for s in (40.0, nan, 44.0)]
     assert throughput_py.combine_rounds(rounds)["first_episode_s"] == 42.0
+
+
+def test_successive_halving_spends_the_budget_as_counted_by_hand_and_keeps_the_best_arm():
+    from constant_search import successive_halving
+
+    pulls = []
+
+    def pull(arm: int) -> float:
+        pulls.append(arm)
+        return float(arm)
+
+    # 25 arms, 60 pulls: rounds of 25 × 1, 13 × 1, 7 × 1, 4 × 1, then 2 × 5 (11 left, ⌊11/2⌋ each) = 59
+    pick, spent = successive_halving(list(range(25)), 60, pull)
+    assert (pick, spent, len(pulls)) == (24, 59, 59)
+    assert Counter(pulls)[24] == Counter(pulls)[23] == 9 and Counter(pulls)[0] == 1
+    with pytest.raises(ValueError, match="budget 3: expected at least one pull per arm"):
+        successive_halving(list(range(4)), 3, pull)
+
+
+def test_successive_halving_finds_a_noisy_best_arm_with_enough_pulls_and_not_with_too_few():
+    from constant_search import successive_halving
+
+    rng = np.random.default_rng(0)
+    means = np.linspace(0.0, 1.0, 8)  # the best arm leads the next by 1/7
+
+    def pull(arm: int) -> float:
+        return float(means[arm] + rng.normal(0.0, 0.5))
+
+    many = Counter(successive_halving(list(range(8)), 800, pull)[0] for _ in range(50))
+    few = Counter(successive_halving(list(range(8)), 8, pull)[0] for _ in range(50))
+    assert many[7] >= 40  # 1/7 against an SE of about 0.5/√90
+    assert few[7] < 30  # one pull each: the pick is close to a draw among the upper arms
+
+
+def test_the_constant_search_scores_each_pick_against_fixed_and_the_bar_on_the_checks_trajectories():
+    from constant_search import main, study
+
+    from slackrl.tasks.schedules import BEST_CONSTANT, FIXED
+
+    # two arms, two episodes: each search tries each arm once and picks one of them, whose share of the gap from
+    # Fixed to the best constant is 0 or 1 by definition; the table's mean share and count must agree with its picks
+    table = study([2], 2, 1, grid=[FIXED, BEST_CONSTANT])
+    fixed = float(table.split("Fixed ")[1].split(",")[0])
+    bar = float(table.split("(85, 2) ")[1].split(",")[0])
+    assert bar - fixed > 50  # the best constant far above Fixed (on the check's 30 trajectories: 47.0 and −54.1)
+    row = [cell.strip() for cell in table.strip().splitlines()[-1].split("|")[1:-1]]
+    picks = {(k_p, k_d): int(n) for k_p, k_d, n in re.findall(r"\((\d+), (\d+)\): (\d+)", row[2])}
+    best_picks = picks.get(("85", "2"), 0)
+    assert best_picks + picks.get(("50", "5"), 0) == 2
+    assert row[4].startswith(f"{best_picks / 2:.0%} ") and row[5] == f"{best_picks} of 2"
+    assert main(["--episodes", "10"]) == 2
