@@ -7,7 +7,7 @@ of the best scripted constant impedance (:data:`slackrl.tasks.schedules.BEST_CON
 trajectories) in the Vanilla test, prints the Table I it got beside the paper's with its diagnoses (where the
 return is lost, what a short deviation of the damping is worth, what the critics say, the Weight test), and appends
 them, with the verdict, to docs/impedance.md (unless --no-markdown) and, for the paper's task trained as the experiment
-defines it (no --preset, no --set: :func:`is_the_study`), into REPRODUCTION.md's robot-study section.
+defines it (no --preset, no --set of what it learns: :func:`is_the_study`), into REPRODUCTION.md's robot-study section.
 Reruns train nothing that is already finished; the runs keep the checkpoints of their final state
 (`--keep-checkpoints`), so a rerun at more --episodes continues them rather than training again from the start.
 
@@ -107,13 +107,18 @@ PAPER_TASK = "VariableImpedance-v0"
 """The task of Table I; the others (held gains, target gains) are diagnostic variants of it."""
 
 
+KEEPING_FIELDS = frozenset({"checkpoint_every"})
+"""Config fields that change what a run keeps, not what it learns."""
+
+
 def is_the_study(tasks, args: argparse.Namespace) -> bool:
     """Whether an entry speaks for the robot study in REPRODUCTION.md: the experiment trains only the paper's task,
-    with the learner its experiments.toml entry gives (no --preset, no --set; a budget of its own is stated in the
-    entry). A variant's entry goes to docs/impedance.md only."""
+    with the learner its experiments.toml entry gives (no --preset, no --set but of :data:`KEEPING_FIELDS`; a budget
+    of its own is stated in the entry). A variant's entry goes to docs/impedance.md only."""
     from slackrl.config import resolve_task_name
 
-    return all(resolve_task_name(task) == PAPER_TASK for task in tasks) and not args.preset and not args.set
+    learner_changes = [override for override in args.set if override.split("=")[0].strip() not in KEEPING_FIELDS]
+    return all(resolve_task_name(task) == PAPER_TASK for task in tasks) and not args.preset and not learner_changes
 
 
 HELD_GAIN_NOTE = ("The diagnoses of the gains, the deviations, the damping field, the critics and the Weight test"

@@ -333,6 +333,9 @@ def test_only_the_papers_task_under_its_experiments_own_learner_speaks_for_the_r
     plain, budget = command_line().parse_args([]), command_line().parse_args(["--episodes", "120"])
     assert is_the_study(["ImpedanceM"], plain) and is_the_study(["VariableImpedance-v0"], budget)
     assert not is_the_study(["ImpedanceM"], command_line().parse_args(["--set", "gamma=0.995"]))
+    assert is_the_study(["ImpedanceM"], command_line().parse_args(["--set", "checkpoint_every=10"]))
+    assert not is_the_study(["ImpedanceM"], command_line().parse_args(["--set", "checkpoint_every=10",
+                                                                        "--set", "batch_size=1024"]))
     assert not is_the_study(["ImpedanceM"], command_line().parse_args(["--preset", "paper"]))
     for variant in ("VariableImpedanceDampingOnly-v0", "VariableImpedanceStiffnessOnly-v0", "VariableImpedanceTarget-v0"):
         assert not is_the_study([variant], plain), variant
