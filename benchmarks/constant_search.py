@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Callable, Hashable, Sequence, TypeVar
 
 import numpy as np
+from impedance import share_of_gap
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -87,11 +88,6 @@ def check_trajectories(test_episodes: int) -> list[int]:
     from slackrl.evaluation.episodes import episode_seed
 
     return [episode_seed(seed, episode, "vanilla") for seed in CHECK_SEEDS for episode in range(test_episodes)]
-
-
-def share_of_gap(value: float, fixed: float, bar: float) -> float:
-    """How much of the gap from ``fixed`` to ``bar`` ``value`` closes (1: at the bar)."""
-    return (value - fixed) / (bar - fixed)
 
 
 def study(budgets: Sequence[int], searches: int, test_episodes: int, grid=None) -> str:

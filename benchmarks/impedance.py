@@ -69,6 +69,11 @@ def best_constant_returns(tests):
     return pd.Series(returns["returns"], index=pd.MultiIndex.from_tuples(keys, names=["seed", "episode"]))
 
 
+def share_of_gap(value: float, fixed: float, bar: float) -> float:
+    """How much of the gap from ``fixed`` to ``bar`` ``value`` closes (1: at the bar)."""
+    return (value - fixed) / (bar - fixed)
+
+
 def gap_closed_per_seed(tests, best) -> str:
     """Per method and training seed, the share of the gap from Fixed to the best constant (``best``, from
     :func:`best_constant_returns`) its Vanilla tests close, each seed against both on its own trajectories."""
@@ -76,7 +81,7 @@ def gap_closed_per_seed(tests, best) -> str:
     bar = best.groupby(level="seed").mean()
     parts = []
     for method in ("sac", "slack"):
-        shares = [(vanilla[method, seed] - vanilla["fixed", seed]) / (bar[seed] - vanilla["fixed", seed])
+        shares = [share_of_gap(vanilla[method, seed], vanilla["fixed", seed], bar[seed])
                   for seed in bar.index if (method, seed) in vanilla and ("fixed", seed) in vanilla]
         parts.append(f"{method_label(method)} {', '.join(f'{share:.0%}' for share in shares) or 'no Vanilla tests'}")
     return "per seed, each against Fixed and the best constant on its own trajectories: " + "; ".join(parts)
@@ -103,10 +108,6 @@ def holds_a_gain(task: str) -> bool:
     return kwargs.get("hold_k_p") is not None or kwargs.get("hold_k_d") is not None
 
 
-PAPER_TASK = "VariableImpedance-v0"
-"""The task of Table I; the others (held gains, target gains) are diagnostic variants of it."""
-
-
 KEEPING_FIELDS = frozenset({"checkpoint_every"})
 """Config fields that change what a run keeps, not what it learns."""
 
@@ -116,9 +117,10 @@ def is_the_study(tasks, args: argparse.Namespace) -> bool:
     with the learner its experiments.toml entry gives (no --preset, no --set but of :data:`KEEPING_FIELDS`; a budget
     of its own is stated in the entry). A variant's entry goes to docs/impedance.md only."""
     from slackrl.config import resolve_task_name
+    from slackrl.tasks import VARIABLE_IMPEDANCE  # Table I's task; the other variants diagnose it
 
     learner_changes = [override for override in args.set if override.split("=")[0].strip() not in KEEPING_FIELDS]
-    return all(resolve_task_name(task) == PAPER_TASK for task in tasks) and not args.preset and not learner_changes
+    return all(resolve_task_name(task) == VARIABLE_IMPEDANCE for task in tasks) and not args.preset and not learner_changes
 
 
 HELD_GAIN_NOTE = ("The diagnoses of the gains, the deviations, the damping field, the critics and the Weight test"
@@ -138,9 +140,9 @@ def vanilla_check(table, best_constant: float) -> tuple[bool, str]:
     if missing:
         return False, f"no Vanilla tests of {', '.join(missing)}"
     ok = bool(vanilla["sac"] >= best_constant and vanilla["slack"] >= best_constant)
-    gap = best_constant - vanilla["fixed"]
     returns = ", ".join(f"{method_label(m)} {vanilla[m]:.2f}" for m in ("sac", "slack"))
-    closed = ", ".join(f"{method_label(m)} {(vanilla[m] - vanilla['fixed']) / gap:.0%}" for m in ("sac", "slack"))
+    closed = ", ".join(f"{method_label(m)} {share_of_gap(vanilla[m], vanilla['fixed'], best_constant):.0%}"
+                       for m in ("sac", "slack"))
     return ok, (f"Vanilla return: best constant impedance {best_constant:.2f}, Fixed {vanilla['fixed']:.2f},"
                 f" {returns}; of the gap from Fixed to the best constant they close {closed}")
 

@@ -285,8 +285,10 @@ class VariableImpedanceEnv(gym.Env):
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         k_p, k_d = self._apply(self.k_p, self.k_d, self._full_action(action))
-        self.k_p = np.full(3, self.held["k_p"]) if "k_p" in self.held else k_p  # a held gain stays where it is
-        self.k_d = np.full(3, self.held["k_d"]) if "k_d" in self.held else k_d
+        if "k_p" not in self.held:  # a held gain stays where reset put it
+            self.k_p = k_p
+        if "k_d" not in self.held:
+            self.k_d = k_d
         self.t = (self.steps + 1) * CONTROL_PERIOD
         self._new_targets()
         self._feedforward = self._feed_forward()
