@@ -71,6 +71,10 @@ class TrainConfig:
     them (:func:`slackrl.algo.learner.with_entropy_bonuses`): the soft return. False keeps only the bootstrap's, as
     RLlib's SAC ``n_step`` does (its ``adjust_nstep`` sums the rewards only); its critic then rates a return with one
     entropy bonus in n."""
+    exploration_color: float = 0.0
+    """β ∈ [0, 2] of the rollout's exploration noise, whose power spectrum along an episode's steps is ∝ 1/f^β: 0 is
+    white (SAC's own, every step's ε drawn anew), 1 pink, 2 red (Eberhard et al., "Pink Noise Is All You Need",
+    ICLR 2023; :mod:`slackrl.algo.colored_noise`). The update is unchanged. Continuous (Box) actions only."""
     init_alpha: float = 1.0
     """Initial temperature α."""
     target_entropy: float | None = None
@@ -158,6 +162,7 @@ class TrainConfig:
             (0 < self.critics <= 64, "critics", "an integer in [1, 64]"),
             (0 < self.n_step <= 1000, "n_step", "an integer in [1, 1000]"),
             (self.n_step == 1 or not self.l2c2, "n_step", "1 with l2c2 on (its s̄ lies between s and the next state)"),
+            (0 <= self.exploration_color <= 2, "exploration_color", "a number in [0, 2]"),
             (self.init_alpha > 0, "init_alpha", "a positive number"),
             (self.target_entropy is None or math.isfinite(self.target_entropy), "target_entropy", "a finite number"),
             (0 <= self.target_entropy_fraction <= 1, "target_entropy_fraction", "a number in [0, 1]"),
@@ -197,7 +202,7 @@ def default_target_entropy(act_dim: int, discrete: bool, fraction: float) -> flo
     return fraction * math.log(act_dim) if discrete else -float(act_dim)
 
 
-BOX_ONLY_FIELDS = ("log_std_min", "log_std_max")
+BOX_ONLY_FIELDS = ("log_std_min", "log_std_max", "exploration_color")
 """TrainConfig fields that mean something for continuous (Box) actions only: the Gaussian's log σ clamp."""
 BOX_ONLY_TEST_SETTINGS = ("perturb_amplitude", "perturb_squash")
 """An experiment's (or a task's) test settings that mean something for Box actions only: the perturbation noise's

@@ -57,6 +57,7 @@ class Release(NamedTuple):
 
 
 FIELDS_ADDED_AT_DEFAULTS: tuple[Release, ...] = (
+    Release({"exploration_color": 0.0}, {}),
     Release({"reward_scale": 1.0}, {}),
     Release({"critics": 2}, {}),
     Release({"n_step_entropy": False}, {}, acts_only_when={"n_step_entropy": ("n_step", range(2, 1001))}),
@@ -70,8 +71,8 @@ FIELDS_ADDED_AT_DEFAULTS: tuple[Release, ...] = (
     Release({"catsoft_consolidation": 1.0, "l2c2": False, "l2c2_sigma": 1.0, "l2c2_lambda_max": 1.0, "l2c2_lambda_min": 0.1,
              "l2c2_critic_scale": 0.1}, {"perturb_squash": "tanh"}),
 )
-"""Each earlier release of slackrl, newest first. Newest: the reward scale (every run learnt from the task's rewards).
-Before that: the number of critics (every run had SAC's twins). Before that: n-step targets' entropy bonuses in
+"""Each earlier release of slackrl, newest first. Newest: the exploration noise's colour (every run explored with
+white noise). Before that: the reward scale (every run learnt from the task's rewards). Before that: the number of critics (every run had SAC's twins). Before that: n-step targets' entropy bonuses in
 between (that release's n-step targets kept only the bootstrap's; the field acts only with n_step > 1). Before
 that: the critics' n-step targets (every target was one-step). Before that: AdaTerm's and AT-/CAT-soft's ν rates (ν was kept in the
 parameters' dtype then, so in float32 it never moved: runs of those rules are not this release's) and L2C2's

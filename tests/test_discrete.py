@@ -403,8 +403,8 @@ def test_finished_runs_registered_before_target_entropy_fraction_are_not_trained
     writer = StoreWriter(conn)
     experiment = Experiment("e", ("Pendulum-v1",), ("sac",), (0, 1, 2), Budget("steps", 10))
     specs = experiment.runs()
-    nu_release = ("reward_scale", "critics", "n_step_entropy", "n_step", "adaterm_beta_dof", "catsoft_beta_dof",
-                  "l2c2_policy_distance", "compile")  # the reward scale, critics and n-step fields came later
+    nu_release = ("exploration_color", "reward_scale", "critics", "n_step_entropy", "n_step", "adaterm_beta_dof",
+                  "catsoft_beta_dof", "l2c2_policy_distance", "compile")  # the colour, reward scale, critics and n-step fields came later
     last_release = specs[0].resolved()
     for name in ("target_entropy_fraction", "catsoft_sigma2_init", *nu_release):
         del last_release["train"][name]

@@ -116,8 +116,10 @@ def test_the_resolved_precision_is_stored_and_shown(tmp_path):
     assert f"auto → {run.precision}" in table.output
 
 
-REWARD_SCALE_RELEASE = ("reward_scale",)
-"""The field of the newest release: the reward scale (every run before learnt from the task's rewards)."""
+COLOR_RELEASE = ("exploration_color",)
+"""The field of the newest release: the exploration noise's colour (every run before explored with white noise)."""
+REWARD_SCALE_RELEASE = (*COLOR_RELEASE, "reward_scale")
+"""The fields of the releases since the one that scaled rewards (every run before learnt from the task's rewards)."""
 CRITICS_RELEASE = (*REWARD_SCALE_RELEASE, "critics")
 """The fields of the releases since the one that counted the critics (every run before had SAC's twins)."""
 N_STEP_RELEASE = (*CRITICS_RELEASE, "n_step_entropy", "n_step")
@@ -176,8 +178,22 @@ def test_runs_of_the_release_before_the_reward_scale_are_adopted_only_at_scale_o
     for scale, adopted in ((1.0, True), (10.0, False), (0.1, False)):
         spec = dataclasses.replace(base, config=build_config("sb3", {"reward_scale": scale}))
         old = spec.resolved()
-        del old["train"]["reward_scale"]
+        for name in REWARD_SCALE_RELEASE:
+            del old["train"][name]
         assert (config_hash(old) in spec.earlier_config_hashes) is adopted, scale
+
+
+def test_runs_of_the_release_before_coloured_exploration_are_adopted_only_with_white_noise():
+    """Every run of that release explored with white noise: its runs are this release's at exploration_color = 0,
+    and only there."""
+    from slackrl.experiments import config_hash
+
+    base = Experiment("e", ("Pendulum-v1",), ("sac",), (0,), Budget("steps", 10)).runs()[0]
+    for color, adopted in ((0.0, True), (1.0, False), (2.0, False)):
+        spec = dataclasses.replace(base, config=build_config("sb3", {"exploration_color": color}))
+        old = spec.resolved()
+        del old["train"]["exploration_color"]
+        assert (config_hash(old) in spec.earlier_config_hashes) is adopted, color
 
 
 def test_runs_of_the_release_before_float64_nu_are_adopted_only_where_they_train_alike():

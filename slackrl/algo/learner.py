@@ -12,6 +12,7 @@ import numpy as np
 import torch
 
 from slackrl.algo.buffer import Batch, StatesBetween
+from slackrl.algo.colored_noise import ColoredRolloutNoise
 from slackrl.algo.compiled import compile_functions, mark_step, resolve_compile
 from slackrl.algo.l2c2 import L2C2
 from slackrl.algo.nets import Actor, Critics, member_draws, member_generators, set_compute_dtype
@@ -108,6 +109,7 @@ class Learner:
         seeds: Sequence[int],
         methods: Sequence[str],
         device: torch.device | str = "cpu",
+        episode_steps: int | None = None,
     ) -> None:
         self.config = config
         self.device = torch.device(device)
@@ -156,6 +158,9 @@ class Learner:
         self.update_gens = self._device_gens(seeds, STREAM_UPDATE, gen_device)
         self.replay_rngs = [np.random.default_rng([int(s), STREAM_UPDATE]) for s in seeds]
         self.uniform_rngs = [np.random.default_rng([int(s), STREAM_ROLLOUT]) for s in seeds]
+        self.colored_noise = (ColoredRolloutNoise(config.exploration_color, self.members, act_dim, episode_steps)
+                              if config.exploration_color > 0 else None)
+        """The rollout's 1/f^β ε when ``exploration_color`` > 0 (sequences of ``episode_steps``); None: white."""
 
     def _networks(self, obs_dim: int, act_dim: int, squash: Squash) -> tuple[Any, Any, Any]:
         """Actor, critics and their target copy (untrained): the squashed Gaussian and Q(s, a) (Any: the discrete
@@ -202,8 +207,16 @@ class Learner:
     def act(self, obs: np.ndarray, explore: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Sampled actions in (−1, 1) and their ln π for obs (M, obs_dim); members with explore False get 0."""
         obs_t = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device).unsqueeze(1)
-        action, log_pi = self.actor.sample(obs_t, self._noise(self.rollout_gens, explore, 1))
+        noise = (self._noise(self.rollout_gens, explore, 1) if self.colored_noise is None
+                 else self.colored_noise.draw(self.rollout_gens, explore, self.device))
+        action, log_pi = self.actor.sample(obs_t, noise)
         return action.squeeze(1).float().cpu().numpy(), log_pi.squeeze(1).float().cpu().numpy()
+
+    def start_episode(self, member: int) -> None:
+        """Member ``member`` begins an episode: with coloured exploration noise, its next action starts a new
+        sequence."""
+        if self.colored_noise is not None:
+            self.colored_noise.restart(member)
 
     def uniform_actions(self, members: np.ndarray) -> np.ndarray:
         """Uniform random actions in [−1, 1) for the listed members, from each member's own generator."""

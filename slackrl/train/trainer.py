@@ -129,7 +129,7 @@ class GroupTrainer:
         self.M = len(members)
         learner = DiscreteLearner if self.info.discrete else Learner  # picked by the task's action space
         self.learner = learner(self.cfg, self.info.obs_dim, self.info.act_dim, [m.seed for m in members],
-                               [m.method for m in members], device)
+                               [m.method for m in members], device, episode_steps=self.info.max_episode_steps)
         if self.learner.compile == "on":
             use_compile_cache(spec.storage)
         capacity = buffer_capacity(self.cfg, spec.budget, self.info.max_episode_steps)
@@ -326,6 +326,7 @@ class GroupTrainer:
         if every and p.episodes % every == 0:
             self._checkpoint(j)
         obs, _ = self.envs[j].reset()
+        self.learner.start_episode(j)
         self.obs[j] = np.asarray(obs, dtype=np.float32).reshape(-1)
 
     def _check_finite(self, j: int) -> bool:
