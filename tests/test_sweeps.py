@@ -165,7 +165,7 @@ def _changed(name: str, value: typing.Any, hint: typing.Any) -> typing.Any:
     if isinstance(value, int) and not isinstance(value, bool):
         return value + 1
     if isinstance(value, float):
-        return value * 0.5
+        return value * 0.5 if value else 1.0
     raise AssertionError(f"no test value for field {name}")
 
 
