@@ -169,31 +169,23 @@ def test_runs_of_the_release_before_the_critics_field_are_adopted_only_at_two_cr
         assert (config_hash(old) in spec.earlier_config_hashes) is adopted, critics
 
 
-def test_runs_of_the_release_before_the_reward_scale_are_adopted_only_at_scale_one():
-    """Every run of that release learnt from the task's own rewards: its runs are this release's at reward_scale = 1,
-    and only there."""
+@pytest.mark.parametrize("field, release, values", [
+    ("reward_scale", REWARD_SCALE_RELEASE, ((1.0, True), (10.0, False), (0.1, False))),
+    ("exploration_color", COLOR_RELEASE, ((0.0, True), (1.0, False), (2.0, False))),
+])
+def test_runs_of_the_release_before_a_float_field_are_adopted_only_at_its_old_value(field, release, values):
+    """Every run of the release before the reward scale learnt from the task's own rewards, and every run of the one
+    before the colour explored with white noise: their runs are this release's at reward_scale = 1 and
+    exploration_color = 0, and only there."""
     from slackrl.experiments import config_hash
 
     base = Experiment("e", ("Pendulum-v1",), ("sac",), (0,), Budget("steps", 10)).runs()[0]
-    for scale, adopted in ((1.0, True), (10.0, False), (0.1, False)):
-        spec = dataclasses.replace(base, config=build_config("sb3", {"reward_scale": scale}))
+    for value, adopted in values:
+        spec = dataclasses.replace(base, config=build_config("sb3", {field: value}))
         old = spec.resolved()
-        for name in REWARD_SCALE_RELEASE:
+        for name in release:
             del old["train"][name]
-        assert (config_hash(old) in spec.earlier_config_hashes) is adopted, scale
-
-
-def test_runs_of_the_release_before_coloured_exploration_are_adopted_only_with_white_noise():
-    """Every run of that release explored with white noise: its runs are this release's at exploration_color = 0,
-    and only there."""
-    from slackrl.experiments import config_hash
-
-    base = Experiment("e", ("Pendulum-v1",), ("sac",), (0,), Budget("steps", 10)).runs()[0]
-    for color, adopted in ((0.0, True), (1.0, False), (2.0, False)):
-        spec = dataclasses.replace(base, config=build_config("sb3", {"exploration_color": color}))
-        old = spec.resolved()
-        del old["train"]["exploration_color"]
-        assert (config_hash(old) in spec.earlier_config_hashes) is adopted, color
+        assert (config_hash(old) in spec.earlier_config_hashes) is adopted, value
 
 
 def test_runs_of_the_release_before_float64_nu_are_adopted_only_where_they_train_alike():
