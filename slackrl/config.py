@@ -203,7 +203,8 @@ def default_target_entropy(act_dim: int, discrete: bool, fraction: float) -> flo
 
 
 BOX_ONLY_FIELDS = ("log_std_min", "log_std_max", "exploration_color")
-"""TrainConfig fields that mean something for continuous (Box) actions only: the Gaussian's log σ clamp."""
+"""TrainConfig fields that mean something for continuous (Box) actions only: the Gaussian's log σ clamp and the
+colour of its exploration noise."""
 BOX_ONLY_TEST_SETTINGS = ("perturb_amplitude", "perturb_squash")
 """An experiment's (or a task's) test settings that mean something for Box actions only: the perturbation noise's
 amplitude and map (a discrete task's perturbation replaces the action by a uniformly random one)."""

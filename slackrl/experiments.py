@@ -72,8 +72,8 @@ FIELDS_ADDED_AT_DEFAULTS: tuple[Release, ...] = (
              "l2c2_critic_scale": 0.1}, {"perturb_squash": "tanh"}),
 )
 """Each earlier release of slackrl, newest first. Newest: the exploration noise's colour (every run explored with
-white noise). Before that: the reward scale (every run learnt from the task's rewards). Before that: the number of critics (every run had SAC's twins). Before that: n-step targets' entropy bonuses in
-between (that release's n-step targets kept only the bootstrap's; the field acts only with n_step > 1). Before
+white noise). Before that: the reward scale (every run learnt from the task's rewards). Before that: the number of
+critics (every run had SAC's twins). Before that: n-step targets' entropy bonuses in between (that release's n-step targets kept only the bootstrap's; the field acts only with n_step > 1). Before
 that: the critics' n-step targets (every target was one-step). Before that: AdaTerm's and AT-/CAT-soft's ν rates (ν was kept in the
 parameters' dtype then, so in float32 it never moved: runs of those rules are not this release's) and L2C2's
 policy distance (the KL then; it acts only with l2c2 on), and ``compile`` (every update was eager). Before that:
